@@ -1,0 +1,25 @@
+# The C-BEV reproduction suite: `snakemake -j2 tables` runs the paper on the configured data
+# (the embedded synthetic world by default). See README.md for targets and profiles.
+from snakemake.utils import min_version
+
+min_version("9.0")
+
+
+configfile: "config/config.yaml"
+
+
+include: "workflow/rules/common.smk"
+
+
+wildcard_constraints:
+    dataset="|".join(DATASETS),
+
+
+include: "workflow/rules/data.smk"
+include: "workflow/rules/report.smk"
+
+
+rule all:
+    default_target: True
+    input:
+        rules.tables.input,

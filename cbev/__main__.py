@@ -1,0 +1,5 @@
+import sys
+
+from cbev.cli import main
+
+sys.exit(main())

@@ -1,0 +1,130 @@
+"""Command line: the entry points the Snakemake rules call, usable by hand too.
+
+Every command reads the default config (config/config.yaml), the overlays given with --config
+(in order) and a JSON overlay given with --config-json (what the rules pass), validates the
+result, and reports bad input as one line naming the file and line or key, with exit status 2.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Callable
+
+from cbev.errors import CbevError
+
+COMMANDS: dict[str, Callable[[argparse.Namespace, dict], None]] = {}
+
+
+def command(name: str):
+    def register(fn):
+        COMMANDS[name] = fn
+        return fn
+    return register
+
+
+def _set_threads(threads: int | None) -> None:
+    if threads:
+        import torch
+
+        torch.set_num_threads(threads)
+
+
+@command("check-config")
+def _check_config(args: argparse.Namespace, config: dict) -> None:
+    print(f"config OK (flavour {config['flavour']})")
+
+
+@command("synth")
+def _synth(args: argparse.Namespace, config: dict) -> None:
+    from cbev.data import synthetic
+
+    writer = {"vigor": synthetic.write_vigor, "cvusa": synthetic.write_cvusa,
+              "cvact": synthetic.write_cvact}[args.dataset]
+    writer(Path(args.out), config["synthetic"], config["synthetic"]["seed"])
+
+
+@command("prepare")
+def _prepare(args: argparse.Namespace, config: dict) -> None:
+    from cbev.data.prepare import prepare_dataset
+
+    index = prepare_dataset(args.dataset, config, Path(args.out), threads=args.threads or 1)
+    print(f"{args.dataset}: {len(index.queries)} panoramas, {len(index.references)} aerials -> {args.out}")
+
+
+@command("table5")
+def _table5(args: argparse.Namespace, config: dict) -> None:
+    from cbev.report.side_lengths import side_length_rows
+    from cbev.io import write_csv
+
+    rows = side_length_rows({name: Path(p) for name, p in (s.split("=", 1) for s in args.prepared)},
+                            config)
+    write_csv(rows, args.out, float_format="%.4f")
+
+
+@command("render-table")
+def _render_table(args: argparse.Namespace, config: dict) -> None:
+    import pandas as pd
+
+    from cbev.report.published import load_published
+    from cbev.report.tables import write_table
+
+    ours = pd.concat([pd.read_csv(p, keep_default_na=False) for p in args.results]) if args.results else None
+    write_table(args.number, ours, load_published(), Path(args.out_dir))
+
+
+@command("sample-figure")
+def _sample_figure(args: argparse.Namespace, config: dict) -> None:
+    from cbev.data.synthetic.sample_figure import write_sample_figure
+
+    write_sample_figure(Path(args.root), Path(args.out), n=args.n, seed=config["seed"])
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="cbev", description=__doc__.splitlines()[0])
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--config", action="append", default=[], metavar="YAML",
+                        help="config overlay merged on top of config/config.yaml (repeatable)")
+    common.add_argument("--config-json", default=None, metavar="JSON",
+                        help="config overlay as a JSON string (what the workflow passes)")
+    common.add_argument("--threads", type=int, default=None, help="CPU threads for torch and image work")
+    sub = parser.add_subparsers(dest="command", required=True)
+    sub.add_parser("check-config", parents=[common], help="validate the configuration and exit")
+    p = sub.add_parser("synth", parents=[common], help="write one synthetic dataset in its real format")
+    p.add_argument("--dataset", required=True, choices=["vigor", "cvusa", "cvact"])
+    p.add_argument("--out", required=True)
+    p = sub.add_parser("prepare", parents=[common], help="validate a dataset and write its prepared arrays")
+    p.add_argument("--dataset", required=True, choices=["vigor", "cvusa", "cvact"])
+    p.add_argument("--out", required=True)
+    p = sub.add_parser("table5", parents=[common], help="aerial side lengths per split (Table 5) as result rows")
+    p.add_argument("--prepared", nargs="+", required=True, metavar="NAME=DIR")
+    p.add_argument("--out", required=True)
+    p = sub.add_parser("render-table", parents=[common], help="render table N (Markdown and LaTeX)")
+    p.add_argument("number", type=int, choices=range(1, 8))
+    p.add_argument("--results", nargs="*", default=[])
+    p.add_argument("--out-dir", required=True)
+    p = sub.add_parser("sample-figure", parents=[common], help="PNG of aerial + panorama pairs, camera marked")
+    p.add_argument("--root", required=True, help="a VIGOR-format dataset root")
+    p.add_argument("--out", required=True)
+    p.add_argument("-n", type=int, default=4)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        from cbev.config import load_config
+
+        overlay = json.loads(args.config_json) if args.config_json else None
+        config = load_config(args.config, overrides=overlay)
+        _set_threads(args.threads)
+        COMMANDS[args.command](args, config)
+    except CbevError as exc:
+        print(f"cbev {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

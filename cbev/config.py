@@ -1,0 +1,101 @@
+"""Configuration: YAML files merged in order, validated against the workflow's JSON schema."""
+from __future__ import annotations
+
+import copy
+import hashlib
+import json
+from pathlib import Path
+from typing import Any, Iterable
+
+import yaml
+
+from cbev.errors import ConfigError
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+SCHEMA_PATH = REPO_ROOT / "workflow" / "schemas" / "config.schema.yaml"
+DEFAULT_CONFIG = REPO_ROOT / "config" / "config.yaml"
+
+
+def deep_merge(base: dict, overlay: dict) -> dict:
+    """Return `base` updated recursively by `overlay` (the way Snakemake merges config files)."""
+    out = copy.deepcopy(base)
+    for key, value in overlay.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = deep_merge(out[key], value)
+        else:
+            out[key] = copy.deepcopy(value)
+    return out
+
+
+def read_yaml(path: str | Path) -> dict:
+    path = Path(path)
+    try:
+        with open(path, encoding="utf-8") as handle:
+            data = yaml.safe_load(handle)
+    except FileNotFoundError:
+        raise ConfigError("config file not found", path=path) from None
+    except yaml.YAMLError as exc:
+        line = getattr(getattr(exc, "problem_mark", None), "line", None)
+        raise ConfigError(f"not valid YAML ({exc.__class__.__name__})", path=path,
+                          line=None if line is None else line + 1) from None
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise ConfigError("top level must be a mapping", path=path)
+    return data
+
+
+def _schema() -> dict:
+    with open(SCHEMA_PATH, encoding="utf-8") as handle:
+        return yaml.safe_load(handle)
+
+
+def validate(config: dict, source: str = "config") -> dict:
+    """Validate against the schema and the cross-key rules; raise ConfigError naming the key."""
+    import jsonschema
+
+    validator = jsonschema.Draft202012Validator(_schema())
+    errors = sorted(validator.iter_errors(config), key=lambda e: list(e.absolute_path))
+    if errors:
+        err = errors[0]
+        key = ".".join(str(p) for p in err.absolute_path) or "<top level>"
+        message = err.message
+        if err.validator == "additionalProperties":
+            message = f"unknown key: {message}"
+        raise ConfigError(message, path=source, key=key)
+    check_consistency(config, source)
+    return config
+
+
+def check_consistency(config: dict, source: str = "config") -> None:
+    """Rules a JSON schema cannot express (sizes that must agree with each other)."""
+    for name, sizes in config["prepare"]["sizes"].items():
+        if name == "vigor" and sizes["pano_size"][1] != 2 * sizes["pano_size"][0]:
+            raise ConfigError("VIGOR panoramas are 2:1 (width = 2 x height)", path=source,
+                              key=f"prepare.sizes.{name}.pano_size")
+    for hook in _CONSISTENCY_HOOKS:
+        hook(config, source)
+
+
+# Later sections (model, training) register their own cross-key checks here.
+_CONSISTENCY_HOOKS: list = []
+
+
+def load_config(paths: Iterable[str | Path] = (), overrides: dict | None = None,
+                with_default: bool = True) -> dict:
+    """Merge the default config, the given YAML files and `overrides`; validate the result."""
+    config: dict[str, Any] = read_yaml(DEFAULT_CONFIG) if with_default else {}
+    names = [str(DEFAULT_CONFIG)] if with_default else []
+    for path in paths:
+        config = deep_merge(config, read_yaml(path))
+        names.append(str(path))
+    if overrides:
+        config = deep_merge(config, overrides)
+        names.append("overrides")
+    return validate(config, source=" + ".join(Path(n).name if n != "overrides" else n for n in names))
+
+
+def config_hash(section: Any) -> str:
+    """Short stable hash of a (part of a) config, recorded in every result row."""
+    blob = json.dumps(section, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(blob.encode()).hexdigest()[:12]

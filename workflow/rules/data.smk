@@ -1,0 +1,48 @@
+# Data: the synthetic world (when a dataset root is null) and one preprocessing job per dataset.
+
+
+rule synthesize:
+    output:
+        directory(f"{DATA}/synthetic/{{dataset}}"),
+    params:
+        cfg=cfg_json("synthetic"),
+    log:
+        "logs/synthesize_{dataset}.log",
+    benchmark:
+        "results/benchmarks/synthesize_{dataset}.tsv"
+    conda:
+        ENV
+    shell:
+        "python -m cbev synth --dataset {wildcards.dataset} --out {output} "
+        "--config-json {params.cfg:q} 2>&1 | tee {log}"
+
+
+rule prepare_dataset:
+    input:
+        synthetic_source,
+    output:
+        queries=f"{PREPARED}/{{dataset}}/queries.csv",
+        references=f"{PREPARED}/{{dataset}}/references.csv",
+        arrays=expand(f"{PREPARED}/{{{{dataset}}}}/{{name}}.npy",
+                      name=["pano", "aerial_stage1", "aerial_stage2", "aerial_cross"]),
+    params:
+        out=lambda wc: f"{PREPARED}/{wc.dataset}",
+        cfg=cfg_json("seed", "data_dir", "datasets", "prepare"),
+    threads: 2
+    resources:
+        mem_mb=8000,
+        runtime=240,
+    log:
+        "logs/prepare_{dataset}.log",
+    benchmark:
+        "results/benchmarks/prepare_{dataset}.tsv"
+    conda:
+        ENV
+    shell:
+        "python -m cbev prepare --dataset {wildcards.dataset} --out {params.out} "
+        "--threads {threads} --config-json {params.cfg:q} 2>&1 | tee {log}"
+
+
+rule prepare:
+    input:
+        expand(f"{PREPARED}/{{dataset}}/references.csv", dataset=DATASETS),

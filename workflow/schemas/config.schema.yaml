@@ -1,0 +1,104 @@
+$schema: "https://json-schema.org/draft/2020-12/schema"
+description: cbev configuration (config/config.yaml and its overlays)
+type: object
+additionalProperties: false
+$defs:
+  root: {type: ["string", "null"], description: dataset root; null selects the synthetic world}
+  posint: {type: integer, minimum: 1}
+  size2:
+    type: array
+    items: {type: integer, minimum: 1}
+    minItems: 2
+    maxItems: 2
+  sizes:
+    type: object
+    additionalProperties: false
+    required: [aerial_px, pano_size, stage2_m_per_px]
+    properties:
+      aerial_px: {$ref: "#/$defs/posint"}
+      pano_size: {$ref: "#/$defs/size2"}
+      stage2_m_per_px: {type: number, exclusiveMinimum: 0}
+required: [flavour, seed, device, data_dir, datasets, synthetic, prepare, protocol]
+properties:
+  flavour: {type: string, enum: [synthetic, smoke, paper, synthetic_seeds]}
+  seed: {type: integer, minimum: 0}
+  device: {type: string, enum: [auto, cpu, cuda]}
+  data_dir: {type: string}
+  datasets:
+    type: object
+    additionalProperties: false
+    required: [vigor, cvusa, cvact]
+    properties:
+      vigor:
+        type: object
+        additionalProperties: false
+        required: [root, labels]
+        properties:
+          root: {$ref: "#/$defs/root"}
+          labels: {type: string, enum: [corrected, original]}
+      cvusa:
+        type: object
+        additionalProperties: false
+        required: [root]
+        properties: {root: {$ref: "#/$defs/root"}}
+      cvact:
+        type: object
+        additionalProperties: false
+        required: [root]
+        properties: {root: {$ref: "#/$defs/root"}}
+  synthetic:
+    type: object
+    additionalProperties: false
+    required: [seed, vigor, cvusa, cvact]
+    properties:
+      seed: {type: integer, minimum: 0}
+      vigor:
+        type: object
+        additionalProperties: false
+        required: [tiles_per_side, panos_per_region, aerial_px, pano_size]
+        properties:
+          tiles_per_side: {type: integer, minimum: 3}
+          panos_per_region: {$ref: "#/$defs/posint"}
+          aerial_px: {$ref: "#/$defs/posint"}
+          pano_size: {$ref: "#/$defs/size2"}
+      cvusa:
+        type: object
+        additionalProperties: false
+        required: [n_train, n_test, aerial_px, pano_size]
+        properties:
+          n_train: {$ref: "#/$defs/posint"}
+          n_test: {$ref: "#/$defs/posint"}
+          aerial_px: {$ref: "#/$defs/posint"}
+          pano_size: {$ref: "#/$defs/size2"}
+      cvact:
+        type: object
+        additionalProperties: false
+        required: [n_train, n_val, n_test, aerial_px, pano_size]
+        properties:
+          n_train: {$ref: "#/$defs/posint"}
+          n_val: {$ref: "#/$defs/posint"}
+          n_test: {$ref: "#/$defs/posint"}
+          aerial_px: {$ref: "#/$defs/posint"}
+          pano_size: {$ref: "#/$defs/size2"}
+  prepare:
+    type: object
+    additionalProperties: false
+    required: [val_fraction, val_block_m, sizes, cross_dataset_m_per_px]
+    properties:
+      val_fraction: {type: number, minimum: 0, exclusiveMaximum: 1}
+      val_block_m: {type: number, exclusiveMinimum: 0}
+      cross_dataset_m_per_px: {type: number, exclusiveMinimum: 0}
+      sizes:
+        type: object
+        additionalProperties: false
+        required: [vigor, cvusa, cvact]
+        properties:
+          vigor: {$ref: "#/$defs/sizes"}
+          cvusa: {$ref: "#/$defs/sizes"}
+          cvact: {$ref: "#/$defs/sizes"}
+  protocol:
+    type: object
+    additionalProperties: false
+    required: [r1p_convention]
+    properties:
+      r1p_convention: {type: string, enum: [sample4geo, vigor]}
