@@ -81,6 +81,15 @@ def _sample_figure(args: argparse.Namespace, config: dict) -> None:
     write_sample_figure(Path(args.root), Path(args.out), n=args.n, seed=config["seed"])
 
 
+@command("train")
+def _train(args: argparse.Namespace, config: dict) -> None:
+    from cbev.train.trainer import train
+
+    path = train(args.stage, config, Path(args.prepared), args.benchmark, args.orientation, Path(args.out),
+                 aerial_array=args.aerial, mining_model=args.mining_model)
+    print(f"{args.stage}: wrote {path}")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="cbev", description=__doc__.splitlines()[0])
     common = argparse.ArgumentParser(add_help=False)
@@ -97,6 +106,15 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("prepare", parents=[common], help="validate a dataset and write its prepared arrays")
     p.add_argument("--dataset", required=True, choices=["vigor", "cvusa", "cvact"])
     p.add_argument("--out", required=True)
+    p = sub.add_parser("train", parents=[common], help="train stage 1 (baseline) or stage 2 (C-BEV)")
+    p.add_argument("stage", choices=["stage1", "stage2"])
+    p.add_argument("--prepared", required=True, help="a prepared dataset folder, e.g. data/prepared/vigor")
+    p.add_argument("--benchmark", required=True, help="same / cross (VIGOR), main (CVUSA), val / test (CVACT)")
+    p.add_argument("--orientation", required=True, choices=["known", "unknown"])
+    p.add_argument("--out", required=True, help="output folder (model.pt, log.csv, checkpoints/)")
+    p.add_argument("--aerial", default=None, choices=["aerial_stage1", "aerial_stage2", "aerial_cross"],
+                   help="aerial array to train on (default: the stage's own)")
+    p.add_argument("--mining-model", default=None, help="stage-1 model.pt whose embeddings mine stage-2 negatives")
     p = sub.add_parser("table5", parents=[common], help="aerial side lengths per split (Table 5) as result rows")
     p.add_argument("--prepared", nargs="+", required=True, metavar="NAME=DIR")
     p.add_argument("--out", required=True)

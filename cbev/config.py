@@ -73,12 +73,19 @@ def check_consistency(config: dict, source: str = "config") -> None:
         if name == "vigor" and sizes["pano_size"][1] != 2 * sizes["pano_size"][0]:
             raise ConfigError("VIGOR panoramas are 2:1 (width = 2 x height)", path=source,
                               key=f"prepare.sizes.{name}.pano_size")
-    for hook in _CONSISTENCY_HOOKS:
-        hook(config, source)
-
-
-# Later sections (model, training) register their own cross-key checks here.
-_CONSISTENCY_HOOKS: list = []
+    s2 = config["model"]["stage2"]
+    if str(s2["stride"]) not in s2["channels"]:
+        raise ConfigError(f"stride {s2['stride']} has no channel count", path=source,
+                          key="model.stage2.channels")
+    for name, sizes in config["prepare"]["sizes"].items():
+        l_a = sizes["aerial_px"] // s2["stride"]
+        l_b, n_t = s2["l_B"][name], s2["n_t"][name]
+        if l_b > l_a:
+            raise ConfigError(f"l_B = {l_b} exceeds l_A = {l_a} (aerial_px {sizes['aerial_px']} / "
+                              f"stride {s2['stride']})", path=source, key=f"model.stage2.l_B.{name}")
+        if n_t > l_a - l_b + 1:
+            raise ConfigError(f"n_t = {n_t} > l_A - l_B + 1 = {l_a - l_b + 1} (l_A = {l_a}, l_B = {l_b})",
+                              path=source, key=f"model.stage2.n_t.{name}")
 
 
 def load_config(paths: Iterable[str | Path] = (), overrides: dict | None = None,

@@ -31,3 +31,26 @@ prepare:
 
 protocol:
   r1p_convention: sample4geo      # sample4geo: k = floor(R / 100); vigor: k = int(0.01 R) + 1
+
+model:
+  # timm ConvNeXt with small depths and widths, no pretrained weights (the paper: convnext_base.fb_in22k_ft_in1k_384).
+  backbone: {name: convnext_atto, pretrained: false, depths: [1, 1, 2, 1], dims: [16, 32, 64, 96]}
+  stage2:
+    stride: 4                    # F_A / F_B stride (Table 3 ablates it)
+    channels: {"4": 16, "8": 8, "16": 4}   # c for each stride (the paper: 128 / 32 / 8 at 4 / 8 / 16)
+    pano_stride: 4               # F_P stride (the paper: 8)
+    pano_channels: 32            # F_P channels (the paper: 256)
+    depth_bins: 8                # d of the polar BEV
+    l_B: {vigor: 9, cvusa: 16, cvact: 16}   # BEV side in cells (the paper: 19 / 48 / 48)
+    n_t: {vigor: 8, cvusa: 1, cvact: 1}     # translations per axis (the paper: 28 / 1 / 1)
+    n_theta_unknown: 16          # rotations tested with unknown orientation (the paper: 32)
+    temperature: 0.01            # pose logits = S / temperature
+
+train:
+  num_workers: 0
+  stage1: {epochs: 8, batch_size: 64, lr: 1.0e-3, weight_decay: 0.01, warmup_epochs: 1,
+           mining_every: 2, label_smoothing: 0.1, temperature: 0.01, min_distance_m: 0.0,
+           checkpoint_every: 20}
+  stage2: {epochs: 6, batch_size: 32, lr: 1.0e-3, weight_decay: 0.01, warmup_epochs: 1,
+           mining_every: 2, label_smoothing: 0.1, temperature: 0.01, min_distance_m: 0.0,
+           checkpoint_every: 20}

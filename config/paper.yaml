@@ -10,3 +10,19 @@ prepare:
     cvusa: {aerial_px: 384, pano_size: [140, 768], stage2_m_per_px: 0.530}
     cvact: {aerial_px: 384, pano_size: [140, 768], stage2_m_per_px: 0.190}
   cross_dataset_m_per_px: 0.190
+model:
+  backbone: {name: convnext_base.fb_in22k_ft_in1k_384, pretrained: true, depths: null, dims: null}
+  stage2:
+    stride: 8
+    channels: {"4": 128, "8": 32, "16": 8}
+    pano_stride: 8
+    pano_channels: 256
+    depth_bins: 32
+    l_B: {vigor: 19, cvusa: 48, cvact: 48}
+    n_t: {vigor: 28, cvusa: 1, cvact: 1}
+    n_theta_unknown: 32
+    temperature: 0.01
+train:
+  num_workers: 8
+  stage1: {epochs: 40, batch_size: 128, lr: 1.0e-3, warmup_epochs: 1, mining_every: 2}
+  stage2: {epochs: 20, batch_size: 18, lr: 1.0e-4, warmup_epochs: 1}

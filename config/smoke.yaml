@@ -10,3 +10,16 @@ prepare:
     cvusa: {aerial_px: 32, pano_size: [16, 64], stage2_m_per_px: 6.36}
     cvact: {aerial_px: 32, pano_size: [16, 64], stage2_m_per_px: 2.28}
   cross_dataset_m_per_px: 2.28
+model:
+  backbone: {name: convnext_atto, pretrained: false, depths: [1, 1, 1, 1], dims: [8, 16, 16, 16]}
+  stage2:
+    stride: 4
+    pano_stride: 4
+    pano_channels: 8
+    depth_bins: 4
+    l_B: {vigor: 5, cvusa: 8, cvact: 8}
+    n_t: {vigor: 4, cvusa: 1, cvact: 1}
+    n_theta_unknown: 8
+train:
+  stage1: {epochs: 2, batch_size: 16, checkpoint_every: 5}
+  stage2: {epochs: 2, batch_size: 16, checkpoint_every: 5}

@@ -18,7 +18,31 @@ $defs:
       aerial_px: {$ref: "#/$defs/posint"}
       pano_size: {$ref: "#/$defs/size2"}
       stage2_m_per_px: {type: number, exclusiveMinimum: 0}
-required: [flavour, seed, device, data_dir, datasets, synthetic, prepare, protocol]
+  per_dataset_int:
+    type: object
+    additionalProperties: false
+    required: [vigor, cvusa, cvact]
+    properties:
+      vigor: {$ref: "#/$defs/posint"}
+      cvusa: {$ref: "#/$defs/posint"}
+      cvact: {$ref: "#/$defs/posint"}
+  train_stage:
+    type: object
+    additionalProperties: false
+    required: [epochs, batch_size, lr, weight_decay, warmup_epochs, mining_every, label_smoothing,
+               temperature, min_distance_m, checkpoint_every]
+    properties:
+      epochs: {$ref: "#/$defs/posint"}
+      batch_size: {type: integer, minimum: 2}
+      lr: {type: number, exclusiveMinimum: 0}
+      weight_decay: {type: number, minimum: 0}
+      warmup_epochs: {type: number, minimum: 0}
+      mining_every: {$ref: "#/$defs/posint"}
+      label_smoothing: {type: number, minimum: 0, exclusiveMaximum: 1}
+      temperature: {type: number, exclusiveMinimum: 0}
+      min_distance_m: {type: number, minimum: 0}
+      checkpoint_every: {$ref: "#/$defs/posint"}
+required: [flavour, seed, device, data_dir, datasets, synthetic, prepare, protocol, model, train]
 properties:
   flavour: {type: string, enum: [synthetic, smoke, paper, synthetic_seeds]}
   seed: {type: integer, minimum: 0}
@@ -102,3 +126,42 @@ properties:
     required: [r1p_convention]
     properties:
       r1p_convention: {type: string, enum: [sample4geo, vigor]}
+  model:
+    type: object
+    additionalProperties: false
+    required: [backbone, stage2]
+    properties:
+      backbone:
+        type: object
+        additionalProperties: false
+        required: [name, pretrained]
+        properties:
+          name: {type: string, description: a timm model name}
+          pretrained: {type: boolean}
+          depths: {type: ["array", "null"], items: {$ref: "#/$defs/posint"}, minItems: 4, maxItems: 4}
+          dims: {type: ["array", "null"], items: {$ref: "#/$defs/posint"}, minItems: 4, maxItems: 4}
+      stage2:
+        type: object
+        additionalProperties: false
+        required: [stride, channels, pano_stride, pano_channels, depth_bins, l_B, n_t, n_theta_unknown, temperature]
+        properties:
+          stride: {type: integer, enum: [4, 8, 16, 32]}
+          channels:
+            type: object
+            additionalProperties: false
+            patternProperties: {"^(4|8|16|32)$": {$ref: "#/$defs/posint"}}
+          pano_stride: {type: integer, enum: [4, 8, 16, 32]}
+          pano_channels: {$ref: "#/$defs/posint"}
+          depth_bins: {$ref: "#/$defs/posint"}
+          l_B: {$ref: "#/$defs/per_dataset_int"}
+          n_t: {$ref: "#/$defs/per_dataset_int"}
+          n_theta_unknown: {$ref: "#/$defs/posint"}
+          temperature: {type: number, exclusiveMinimum: 0}
+  train:
+    type: object
+    additionalProperties: false
+    required: [num_workers, stage1, stage2]
+    properties:
+      num_workers: {type: integer, minimum: 0}
+      stage1: {$ref: "#/$defs/train_stage"}
+      stage2: {$ref: "#/$defs/train_stage"}

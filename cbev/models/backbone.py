@@ -1,0 +1,28 @@
+"""Backbones from timm: ConvNeXt-B in the paper config, a small timm ConvNeXt for the synthetic world."""
+from __future__ import annotations
+
+import timm
+import torch.nn as nn
+
+
+def create_backbone(cfg: dict, features_only: bool = False, out_indices: tuple[int, ...] | None = None) -> nn.Module:
+    """timm.create_model from a config section {name, pretrained, depths?, dims?}.
+
+    `depths` / `dims` override the architecture of timm's ConvNeXt (a small ConvNeXt without
+    pretrained weights for CPU runs). Weights are loaded only when `pretrained` is true.
+    """
+    kwargs = {}
+    if cfg.get("depths"):
+        kwargs["depths"] = tuple(cfg["depths"])
+    if cfg.get("dims"):
+        kwargs["dims"] = tuple(cfg["dims"])
+    if features_only:
+        kwargs["features_only"] = True
+        if out_indices is not None:
+            kwargs["out_indices"] = out_indices
+    else:
+        kwargs["num_classes"] = 0  # pooled features, no classifier
+    return timm.create_model(cfg["name"], pretrained=bool(cfg.get("pretrained", False)), **kwargs)
+
+
+STRIDE_TO_INDEX = {4: 0, 8: 1, 16: 2, 32: 3}  # ConvNeXt stage outputs

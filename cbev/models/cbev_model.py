@@ -1,0 +1,76 @@
+"""Stage 2, C-BEV: aerial encoder N_A -> F_A, panorama encoder N_B -> polar BEV -> F_B, FFT matching.
+
+Choices the paper leaves open (all config values, section `model.stage2`):
+- The encoders are timm ConvNeXt feature pyramids. The map at the target stride is the sum of every
+  stage at or below stride 32, each projected by a 1x1 conv and bilinearly upsampled to the target
+  stride (a light FPN), so a stride-4 or stride-8 map still sees the deep stages.
+- Pose logits are S / temperature; the retrieval score is s = logsumexp(S / temperature) and the
+  contrastive loss takes s as it is (the paper's temperature 0.01 applies to both stages).
+"""
+from __future__ import annotations
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+from cbev.models.backbone import STRIDE_TO_INDEX, create_backbone
+from cbev.models.bev_projection import BEVProjection
+from cbev.models.matching import aerial_spectrum, correlate_pairwise, score_volume_pairwise, template_spectrum
+
+
+class StridedEncoder(nn.Module):
+    """Fully convolutional map at `stride` with `channels` channels, fusing deeper ConvNeXt stages."""
+
+    def __init__(self, backbone_cfg: dict, stride: int, channels: int) -> None:
+        super().__init__()
+        if stride not in STRIDE_TO_INDEX:
+            raise ValueError(f"stride must be one of {sorted(STRIDE_TO_INDEX)}, not {stride}")
+        first = STRIDE_TO_INDEX[stride]
+        self.backbone = create_backbone(backbone_cfg, features_only=True,
+                                        out_indices=tuple(range(first, 4)))
+        widths = self.backbone.feature_info.channels()
+        self.lateral = nn.ModuleList(nn.Conv2d(w, channels, 1) for w in widths)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        feats = self.backbone(x)
+        size = feats[0].shape[-2:]
+        out = self.lateral[0](feats[0])
+        for conv, f in zip(self.lateral[1:], feats[1:]):
+            out = out + F.interpolate(conv(f), size=size, mode="bilinear", align_corners=False)
+        return out
+
+
+def global_normalize(x: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+    """L2-normalise each map as a whole (over channels and cells; masked cells are zeroed)."""
+    if mask is not None:
+        x = x * mask
+    norm = x.flatten(1).norm(dim=1).clamp_min(1e-6)
+    return x / norm.view(-1, *([1] * (x.dim() - 1)))
+
+
+class CBEVModel(nn.Module):
+    def __init__(self, backbone_cfg: dict, stride: int, channels: int, pano_stride: int,
+                 pano_channels: int, depth_bins: int, l_B: int, n_t: int, n_theta: int,
+                 temperature: float) -> None:
+        super().__init__()
+        self.aerial_encoder = StridedEncoder(backbone_cfg, stride, channels)
+        self.pano_encoder = StridedEncoder(backbone_cfg, pano_stride, pano_channels)
+        self.bev = BEVProjection(pano_channels, channels, depth_bins, l_B)
+        self.l_B, self.n_t, self.n_theta, self.temperature = l_B, n_t, n_theta, temperature
+
+    def encode_aerial(self, aerial: torch.Tensor) -> torch.Tensor:
+        """F_A (B, c, l_A, l_A), globally L2-normalised."""
+        return global_normalize(self.aerial_encoder(aerial))
+
+    def encode_pano(self, pano: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """F_B (B, c, l_B, l_B), globally L2-normalised over its valid cells, and the mask."""
+        f_bev, mask = self.bev(self.pano_encoder(pano))
+        return global_normalize(f_bev, mask), mask
+
+    def pair_volumes(self, f_aerial: torch.Tensor, f_bev: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """Pose logits of every (query, aerial) pair: (Q, A, n_theta, n_t, n_t)."""
+        return score_volume_pairwise(f_aerial, f_bev, mask, self.n_theta, self.n_t) / self.temperature
+
+    def pair_scores(self, f_aerial: torch.Tensor, f_bev: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """Retrieval scores s = logsumexp of the pose logits: (Q, A)."""
+        return torch.logsumexp(self.pair_volumes(f_aerial, f_bev, mask).flatten(2), dim=2)

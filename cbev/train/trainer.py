@@ -1,0 +1,208 @@
+"""Training loop shared by both stages: mined batches, AdamW + warm-up cosine, resume, DDP.
+
+`train(stage, ...)` is what `cbev train` (and so the Snakemake rules) call. Outputs in `out_dir`:
+checkpoints/last.pt (rolling, atomic, everything a resumed run needs), log.csv (one row per epoch:
+loss, lr, in-batch R@1, seconds) and model.pt (final weights with the model config).
+"""
+from __future__ import annotations
+
+import time
+from contextlib import nullcontext
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import torch
+from torch.utils.data import DataLoader
+from tqdm import tqdm
+
+from cbev.data.dataset import ImageDataset, PairDataset, PreparedData
+from cbev.io import torch_save, write_csv
+from cbev.train import distributed as dist_utils
+from cbev.train.checkpoint import latest_checkpoint, load_checkpoint, save_checkpoint
+from cbev.train.losses import in_batch_recall_at_1, similarity_logits
+from cbev.train.sampler import HardNegativeBatchSampler
+from cbev.train.schedule import cosine_with_warmup
+
+
+def resolve_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(name)
+
+
+def build_model(stage: str, model_cfg: dict, dataset: str, orientation: str) -> torch.nn.Module:
+    """The stage's model from the `model` config section (sizes per dataset and orientation)."""
+    from cbev.models.retrieval import RetrievalModel
+
+    if stage == "stage1":
+        return RetrievalModel(model_cfg["backbone"])
+    from cbev.models.cbev_model import CBEVModel
+
+    s2 = model_cfg["stage2"]
+    return CBEVModel(model_cfg["backbone"], stride=s2["stride"], channels=s2["channels"][str(s2["stride"])],
+                     pano_stride=s2["pano_stride"], pano_channels=s2["pano_channels"],
+                     depth_bins=s2["depth_bins"], l_B=s2["l_B"][dataset], n_t=s2["n_t"][dataset],
+                     n_theta=s2["n_theta_unknown"] if orientation == "unknown" else 1,
+                     temperature=s2["temperature"])
+
+
+def _collate(items: list[dict]) -> dict:
+    return {k: torch.stack([it[k] for it in items]) if torch.is_tensor(items[0][k])
+            else torch.tensor([it[k] for it in items]) for k in items[0]}
+
+
+@torch.no_grad()
+def embed(model: torch.nn.Module, array: np.ndarray, rows: np.ndarray, device: torch.device,
+          batch_size: int = 64, headings: np.ndarray | None = None, desc: str = "embed") -> torch.Tensor:
+    """Stage-1 embeddings of `rows` of an image array (eval mode), on the CPU."""
+    model.eval()
+    loader = DataLoader(ImageDataset(array, rows, headings), batch_size=batch_size, shuffle=False)
+    out = [model(x.to(device)).float().cpu() for x in tqdm(loader, desc=desc, leave=False,
+                                                            disable=not dist_utils.is_main())]
+    model.train()
+    return torch.cat(out) if out else torch.zeros(0)
+
+
+class _Scorer:
+    """Pair scores of a stage: (queries' outputs, aerials' outputs) -> (n_q, n_a) logits."""
+
+    def __init__(self, stage: str, model: torch.nn.Module, temperature: float) -> None:
+        self.stage, self.model, self.temperature = stage, model, temperature
+        self.mask = None
+
+    def encode(self, batch: dict, device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
+        net = self.model.module if hasattr(self.model, "module") else self.model
+        pano, aerial = batch["pano"].to(device), batch["aerial"].to(device)
+        if self.stage == "stage1":
+            return self.model(pano), self.model(aerial)
+        f_bev, self.mask = net.encode_pano(pano)
+        return f_bev, net.encode_aerial(aerial)
+
+    def __call__(self, q: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+        if self.stage == "stage1":
+            return similarity_logits(q, a, self.temperature)
+        net = self.model.module if hasattr(self.model, "module") else self.model
+        mask = self.mask[:1].expand(q.shape[0], -1, -1, -1)
+        return net.pair_scores(a.float(), q.float(), mask.float())
+
+
+def train(stage: str, config: dict, prepared: str | Path, benchmark: str, orientation: str,
+          out_dir: str | Path, aerial_array: str | None = None, mining_model: str | Path | None = None,
+          min_distance_m: float | None = None, threads: int | None = None) -> Path:
+    """Train one stage on `benchmark` of a prepared dataset; return the path of model.pt.
+
+    Stage 2 mines its hard negatives with the stage-1 model at `mining_model` (its embeddings of
+    the training queries and aerials, computed once); without one it mines by GPS.
+    """
+    if stage not in ("stage1", "stage2"):
+        raise ValueError(f"stage must be 'stage1' or 'stage2', not {stage!r}")
+    world = dist_utils.init_distributed()
+    device = resolve_device(config["device"])
+    if device.type == "cuda":
+        device = torch.device("cuda", world.local_rank)
+    tcfg = config["train"][stage]
+    seed = int(config["seed"])
+    torch.manual_seed(seed)
+    out_dir = Path(out_dir)
+    data = PreparedData.open(prepared)
+    dataset_name = Path(prepared).name
+    rows = data.split_rows(benchmark, "train")
+    aerial_array = aerial_array or ("aerial_stage1" if stage == "stage1" else "aerial_stage2")
+    train_set = PairDataset(data, rows, aerial_array, orientation, augment=True,
+                            flip=(stage == "stage1"), seed=seed)
+    queries = data.queries.iloc[rows]
+    # Stage 2 fills each batch with the hardest neighbours of a single query (the paper's wording);
+    # stage 1 mixes nearest and drawn neighbours of several seeds (the sampler's defaults).
+    hardest = {"neighbour_select": tcfg["batch_size"] - 1,
+               "neighbour_nearest": tcfg["batch_size"] - 1} if stage == "stage2" else {}
+    sampler = HardNegativeBatchSampler.from_frames(
+        queries, data.references, tcfg["batch_size"], seed=seed,
+        min_distance_m=tcfg["min_distance_m"] if min_distance_m is None else min_distance_m, **hardest)
+    model = build_model(stage, config["model"], dataset_name, orientation).to(device)
+    net = model
+    if world.size > 1:
+        model = torch.nn.parallel.DistributedDataParallel(
+            model, device_ids=[device.index] if device.type == "cuda" else None)
+    steps_per_epoch = len(sampler.batches(0))
+    if steps_per_epoch == 0:
+        raise ValueError(f"{len(rows)} training queries make no full batch of {tcfg['batch_size']}")
+    optimizer = torch.optim.AdamW(model.parameters(), lr=tcfg["lr"], weight_decay=tcfg["weight_decay"])
+    scheduler = cosine_with_warmup(optimizer, warmup_steps=int(tcfg["warmup_epochs"] * steps_per_epoch),
+                                   total_steps=tcfg["epochs"] * steps_per_epoch)
+    scorer = _Scorer(stage, model, tcfg.get("temperature", 0.01))
+    pos_rows = queries["pos"].to_numpy()
+
+    def mine_with(embedder: torch.nn.Module) -> None:
+        q_emb = embed(embedder, data.arrays["pano"], rows, device, desc="embed queries")
+        aerial_ids = np.unique(pos_rows)
+        a_emb = torch.zeros(int(aerial_ids.max()) + 1, q_emb.shape[1])
+        a_emb[aerial_ids] = embed(embedder, data.arrays[aerial_array if stage == "stage1" else "aerial_stage1"],
+                                  aerial_ids, device, desc="embed aerials")
+        sampler.set_neighbours(sampler.embedding_table(q_emb, a_emb))
+
+    start_epoch, start_batch, history = 0, 0, []
+    ckpt_dir = out_dir / "checkpoints"
+    last = latest_checkpoint(ckpt_dir)
+    if last is not None:
+        state = load_checkpoint(last, model=net, optimizer=optimizer, scheduler=scheduler, sampler=sampler,
+                                map_location=device)
+        start_epoch, start_batch = state["extra"]["epoch"], state["extra"]["batch"]
+        history = state["extra"]["history"]
+    elif stage == "stage2" and mining_model is not None:
+        from cbev.models.retrieval import RetrievalModel
+
+        miner = RetrievalModel(config["model"]["backbone"]).to(device)
+        miner.load_state_dict(torch.load(mining_model, map_location=device, weights_only=True)["model"])
+        mine_with(miner)
+        del miner
+    autocast = (torch.autocast("cuda", dtype=torch.bfloat16) if device.type == "cuda" else nullcontext())
+    every = int(tcfg["mining_every"])
+
+    for epoch in range(start_epoch, tcfg["epochs"]):
+        sampler.set_epoch(epoch)
+        train_set.set_epoch(epoch)
+        if stage == "stage1" and start_batch == 0 and epoch >= every and epoch % every == 0:
+            mine_with(net)  # embeddings of the current model, recomputed every e epochs
+        batches = sampler.batches(epoch)
+        local = [b[world.rank * len(b) // world.size:(world.rank + 1) * len(b) // world.size] for b in batches]
+        loader = DataLoader(train_set, batch_sampler=local[start_batch:], collate_fn=_collate,
+                            num_workers=config["train"]["num_workers"])
+        t0, losses, recalls = time.time(), [], []
+        bar = tqdm(loader, desc=f"{stage} epoch {epoch + 1}/{tcfg['epochs']}", leave=False,
+                   disable=not dist_utils.is_main(), initial=start_batch, total=len(batches))
+        for i, batch in enumerate(bar, start=start_batch):
+            with autocast:
+                q, a = scorer.encode(batch, device)
+                loss = dist_utils.distributed_symmetric_infonce(
+                    q, a, scorer, label_smoothing=tcfg["label_smoothing"])
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+            scheduler.step()
+            losses.append(loss.item())
+            with torch.no_grad():
+                recalls.append(in_batch_recall_at_1(scorer(q.detach(), a.detach())))
+            bar.set_postfix(loss=f"{losses[-1]:.3f}", r1=f"{recalls[-1]:.2f}")
+            if (i + 1) % tcfg["checkpoint_every"] == 0 and i + 1 < len(batches) and dist_utils.is_main():
+                save_checkpoint(ckpt_dir / "last.pt", model=net, optimizer=optimizer, scheduler=scheduler,
+                                sampler=sampler.state_dict(position=i + 1), epoch=epoch, step=i + 1,
+                                extra={"epoch": epoch, "batch": i + 1, "history": history})
+        history = history + [{"epoch": epoch + 1, "loss": float(np.mean(losses)) if losses else float("nan"),
+                              "lr": optimizer.param_groups[0]["lr"],
+                              "in_batch_r1": float(np.mean(recalls)) if recalls else float("nan"),
+                              "seconds": round(time.time() - t0, 3)}]
+        start_batch = 0
+        if dist_utils.is_main():
+            save_checkpoint(ckpt_dir / "last.pt", model=net, optimizer=optimizer, scheduler=scheduler,
+                            sampler=sampler.state_dict(position=0), epoch=epoch + 1, step=0,
+                            extra={"epoch": epoch + 1, "batch": 0, "history": history})
+            print(f"{stage} epoch {epoch + 1}: loss {history[-1]['loss']:.4f} "
+                  f"in-batch R@1 {history[-1]['in_batch_r1']:.3f} ({history[-1]['seconds']:.1f} s)")
+    final = out_dir / "model.pt"
+    if dist_utils.is_main():
+        write_csv(pd.DataFrame(history), out_dir / "log.csv")
+        torch_save({"model": net.state_dict(), "stage": stage, "model_config": config["model"],
+                    "dataset": dataset_name, "benchmark": benchmark, "orientation": orientation}, final)
+    dist_utils.barrier()
+    return final
