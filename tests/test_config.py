@@ -1,0 +1,50 @@
+"""Config validation: the default and overlays are valid; bad keys, types and sizes name the key."""
+import json
+import subprocess
+import sys
+
+import pytest
+
+from cbev.config import REPO_ROOT, load_config
+from cbev.errors import ConfigError
+
+
+@pytest.mark.parametrize("overlay", [[], ["config/smoke.yaml"], ["config/paper.yaml"]])
+def test_shipped_configs_are_valid(overlay):
+    config = load_config([REPO_ROOT / p for p in overlay])
+    assert config["flavour"] in {"synthetic", "smoke", "paper"}
+
+
+@pytest.mark.parametrize("overrides, key, words", [
+    ({"prepare": {"bogus": 1}}, "prepare", "unknown key"),
+    ({"seed": "zero"}, "seed", "not of type 'integer'"),
+    ({"datasets": {"vigor": {"labels": "fixed"}}}, "datasets.vigor.labels", "is not one of"),
+    ({"model": {"stage2": {"n_t": {"vigor": 20}}}}, "model.stage2.n_t.vigor", "l_A - l_B + 1"),
+    ({"model": {"stage2": {"stride": 8}}}, "model.stage2.l_B.vigor", "exceeds l_A = 8"),
+])
+def test_bad_config_names_the_key(overrides, key, words):
+    with pytest.raises(ConfigError) as err:
+        load_config(overrides=overrides)
+    assert err.value.key == key
+    assert words in str(err.value)
+
+
+def test_stride_without_channel_count(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("model:\n  stage2:\n    stride: 32\n    l_B: {vigor: 2, cvusa: 2, cvact: 2}\n"
+                   "    n_t: {vigor: 1, cvusa: 1, cvact: 1}\n")
+    with pytest.raises(ConfigError, match="stride 32 has no channel count") as err:
+        load_config([bad])
+    assert err.value.key == "model.stage2.channels"
+
+
+def test_cli_reports_config_error_and_exits_nonzero(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("train:\n  stage1: {epochs: many}\n")
+    proc = subprocess.run([sys.executable, "-m", "cbev", "check-config", "--config", str(bad)],
+                          capture_output=True, text=True, cwd=REPO_ROOT)
+    assert proc.returncode == 2
+    assert "train.stage1.epochs" in proc.stderr and "bad.yaml" in proc.stderr
+    ok = subprocess.run([sys.executable, "-m", "cbev", "check-config", "--config-json",
+                         json.dumps({"seed": 3})], capture_output=True, text=True, cwd=REPO_ROOT)
+    assert ok.returncode == 0, ok.stderr

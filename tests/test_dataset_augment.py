@@ -1,0 +1,46 @@
+"""Augmentations keep the two views consistent: a rotated aerial matches the rolled panorama."""
+import numpy as np
+
+from cbev.data.dataset import roll_heading, test_headings
+
+
+def _scene(width=64):
+    """A panorama whose column colour encodes its azimuth, and the azimuth of aerial directions."""
+    az = ((np.arange(width) + 0.5) / width - 0.5) * 360.0
+    pano = np.tile(np.round((az % 360) / 360 * 255).astype(np.uint8)[None, :, None], (8, 1, 3))
+    return pano, az
+
+
+def test_roll_heading_centre_column_looks_toward_heading():
+    pano, az = _scene()
+    w = pano.shape[1]
+    for heading in (0.0, 90.0, 180.0, 270.0, 45.0):
+        rolled = roll_heading(pano, heading)
+        centre = rolled[0, w // 2, 0]
+        expected = pano[0, (w // 2 + int(round(heading / 360 * w))) % w, 0]
+        assert centre == expected
+        # the centre column of the rolled panorama sees azimuth `heading` (within one column)
+        seen = az[(w // 2 + int(round(heading / 360 * w))) % w] % 360
+        assert min(abs(seen - heading), 360 - abs(seen - heading)) <= 360 / w
+
+
+def test_rot90_of_aerial_matches_roll_by_90():
+    """A point east of the camera appears at the top of the aerial rotated by 90 deg counter-clockwise,
+    and at the centre column of the panorama rolled to heading 90."""
+    aerial = np.zeros((9, 9), dtype=np.uint8)
+    aerial[4, 8] = 1  # east of the centre
+    rotated = np.rot90(aerial, 1)
+    assert rotated[0, 4] == 1  # now straight up ("forward")
+    pano, az = _scene()
+    rolled = roll_heading(pano, 90.0)
+    w = pano.shape[1]
+    east_col = int(np.argmin(np.abs(((az - 90) + 180) % 360 - 180)))
+    assert rolled[0, w // 2, 0] == pano[0, east_col, 0]
+
+
+def test_test_headings_are_seeded_and_whole_columns():
+    a, b = test_headings(100, 128, seed=1), test_headings(100, 128, seed=1)
+    assert np.array_equal(a, b)
+    assert not np.array_equal(a, test_headings(100, 128, seed=2))
+    assert np.allclose((a / 360 * 128) % 1, 0)
+    assert a.min() >= 0 and a.max() < 360
