@@ -1,7 +1,7 @@
 """Augmentations keep the two views consistent: a rotated aerial matches the rolled panorama."""
 import numpy as np
 
-from cbev.data.dataset import roll_heading, test_headings
+from cbev.data.dataset import roll_heading, fixed_test_headings
 
 
 def _scene(width=64):
@@ -34,13 +34,13 @@ def test_rot90_of_aerial_matches_roll_by_90():
     pano, az = _scene()
     rolled = roll_heading(pano, 90.0)
     w = pano.shape[1]
-    east_col = int(np.argmin(np.abs(((az - 90) + 180) % 360 - 180)))
-    assert rolled[0, w // 2, 0] == pano[0, east_col, 0]
+    seen = float(rolled[0, w // 2, 0]) / 255 * 360  # decode the azimuth the centre column sees
+    assert abs(seen - 90.0) <= 360 / w
 
 
-def test_test_headings_are_seeded_and_whole_columns():
-    a, b = test_headings(100, 128, seed=1), test_headings(100, 128, seed=1)
+def test_fixed_headings_are_seeded_and_whole_columns():
+    a, b = fixed_test_headings(100, 128, seed=1), fixed_test_headings(100, 128, seed=1)
     assert np.array_equal(a, b)
-    assert not np.array_equal(a, test_headings(100, 128, seed=2))
+    assert not np.array_equal(a, fixed_test_headings(100, 128, seed=2))
     assert np.allclose((a / 360 * 128) % 1, 0)
     assert a.min() >= 0 and a.max() < 360

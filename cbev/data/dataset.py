@@ -69,7 +69,7 @@ def roll_heading(pano: np.ndarray, heading_deg: float) -> np.ndarray:
     return np.roll(pano, -shift, axis=1)
 
 
-def test_headings(n: int, width: int, seed: int) -> np.ndarray:
+def fixed_test_headings(n: int, width: int, seed: int) -> np.ndarray:
     """One fixed heading per test query, uniform over 360 degrees, quantised to whole columns."""
     shifts = np.random.default_rng(seed).integers(0, width, size=n)
     return shifts * (360.0 / width)
@@ -94,7 +94,7 @@ class PairDataset(Dataset):
         self.seed = seed
         self.epoch = 0
         width = self.pano.shape[2]
-        self.headings = test_headings(len(self.rows), width, seed) if mode == "unknown" else np.zeros(len(self.rows))
+        self.headings = fixed_test_headings(len(self.rows), width, seed) if mode == "unknown" else np.zeros(len(self.rows))
 
     def set_epoch(self, epoch: int) -> None:
         self.epoch = epoch
