@@ -13,9 +13,16 @@ include: "workflow/rules/common.smk"
 
 wildcard_constraints:
     dataset="|".join(DATASETS),
+    train="[a-z]+-[a-z]+",
+    test="[a-z]+-[a-z]+",
+    orientation="known|unknown",
+    stage="stage1|stage2",
+    variant="[a-z0-9]+",
 
 
 include: "workflow/rules/data.smk"
+include: "workflow/rules/train.smk"
+include: "workflow/rules/eval.smk"
 include: "workflow/rules/report.smk"
 
 

@@ -53,6 +53,17 @@ def _prepare(args: argparse.Namespace, config: dict) -> None:
     print(f"{args.dataset}: {len(index.queries)} panoramas, {len(index.references)} aerials -> {args.out}")
 
 
+@command("collect")
+def _collect(args: argparse.Namespace, config: dict) -> None:
+    import pandas as pd
+
+    from cbev.io import write_csv
+    from cbev.report.results import read_results
+
+    write_csv(pd.concat([read_results(p) for p in args.inputs], ignore_index=True), args.out,
+              float_format="%.4f")
+
+
 @command("table5")
 def _table5(args: argparse.Namespace, config: dict) -> None:
     from cbev.report.side_lengths import side_length_rows
@@ -90,6 +101,20 @@ def _train(args: argparse.Namespace, config: dict) -> None:
     print(f"{args.stage}: wrote {path}")
 
 
+@command("evaluate")
+def _evaluate(args: argparse.Namespace, config: dict) -> None:
+    from cbev.eval.evaluate import Setting, evaluate
+    from cbev.io import write_csv
+
+    setting = Setting(dataset=args.label_dataset or Path(args.prepared).name, split=args.label_split or args.benchmark,
+                      benchmark=args.benchmark, orientation=args.orientation, variant=args.variant,
+                      aerial_stage1=args.aerial_stage1, aerial_stage2=args.aerial_stage2)
+    rows = evaluate(config, Path(args.prepared), setting, Path(args.stage1),
+                    Path(args.stage2) if args.stage2 else None)
+    write_csv(rows, args.out, float_format="%.4f")
+    print(rows.to_string(index=False))
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="cbev", description=__doc__.splitlines()[0])
     common = argparse.ArgumentParser(add_help=False)
@@ -115,6 +140,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--aerial", default=None, choices=["aerial_stage1", "aerial_stage2", "aerial_cross"],
                    help="aerial array to train on (default: the stage's own)")
     p.add_argument("--mining-model", default=None, help="stage-1 model.pt whose embeddings mine stage-2 negatives")
+    p = sub.add_parser("evaluate", parents=[common], help="retrieval, reranking and pose errors -> result CSV")
+    p.add_argument("--prepared", required=True, help="the test dataset's prepared folder")
+    p.add_argument("--benchmark", required=True)
+    p.add_argument("--orientation", required=True, choices=["known", "unknown"])
+    p.add_argument("--stage1", required=True, help="stage-1 model.pt")
+    p.add_argument("--stage2", default=None, help="stage-2 model.pt (omit for the baseline alone)")
+    p.add_argument("--variant", default="")
+    p.add_argument("--label-dataset", default=None, help="dataset label of the rows (e.g. cvusa->cvact)")
+    p.add_argument("--label-split", default=None)
+    p.add_argument("--aerial-stage1", default="aerial_stage1")
+    p.add_argument("--aerial-stage2", default="aerial_stage2")
+    p.add_argument("--out", required=True)
+    p = sub.add_parser("collect", parents=[common], help="concatenate result CSVs into one")
+    p.add_argument("inputs", nargs="+")
+    p.add_argument("--out", required=True)
     p = sub.add_parser("table5", parents=[common], help="aerial side lengths per split (Table 5) as result rows")
     p.add_argument("--prepared", nargs="+", required=True, metavar="NAME=DIR")
     p.add_argument("--out", required=True)

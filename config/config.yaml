@@ -54,3 +54,9 @@ train:
   stage2: {epochs: 6, batch_size: 32, lr: 1.0e-3, weight_decay: 0.01, warmup_epochs: 1,
            mining_every: 2, label_smoothing: 0.1, temperature: 0.01, min_distance_m: 0.0,
            checkpoint_every: 20}
+
+eval:
+  k: 100                  # stage-1 candidates reranked by C-BEV (the paper: 100)
+  ks: [10, 100, 1000]     # Table 3's ablation (capped at the number of references)
+  prior_temperature: 0.01 # stage-1 log prior = log_softmax(similarity / prior_temperature)
+  rerank_chunk: 8         # queries per reranking batch

@@ -1,7 +1,11 @@
 """The tidy result row: one measured number with the protocol facts needed to compare it."""
 from __future__ import annotations
 
+from pathlib import Path
+
 import pandas as pd
+
+from cbev.errors import DataError
 
 RESULT_COLUMNS = ["dataset", "split", "orientation", "method", "variant", "metric", "value",
                   "r1p_convention", "labels", "seed", "config_hash"]
@@ -16,3 +20,21 @@ def result_frame(rows: list[dict], **protocol) -> pd.DataFrame:
         if col not in frame:
             frame[col] = ""
     return frame[RESULT_COLUMNS]
+
+
+def read_results(path: str | Path) -> pd.DataFrame:
+    """Read a result CSV; a missing column is an error naming the file and the column."""
+    try:
+        frame = pd.read_csv(path, keep_default_na=False, dtype={"variant": str, "split": str})
+    except FileNotFoundError:
+        raise DataError("result file not found", path=path) from None
+    missing = [c for c in RESULT_COLUMNS if c not in frame.columns]
+    if missing:
+        raise DataError(f"result CSV lacks column(s) {', '.join(missing)}", path=path, key=missing[0])
+    bad = pd.to_numeric(frame["value"], errors="coerce").isna()
+    if bad.any():
+        line = int(bad.to_numpy().argmax()) + 2  # header is line 1
+        raise DataError(f"value {frame['value'][bad].iloc[0]!r} is not a number", path=path, line=line,
+                        key="value")
+    frame["value"] = frame["value"].astype(float)
+    return frame

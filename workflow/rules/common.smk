@@ -3,8 +3,12 @@ import json
 
 from snakemake.utils import validate
 
-from cbev.config import check_consistency, SCHEMA_PATH
+from pathlib import Path
+
+from cbev.config import check_consistency, deep_merge, SCHEMA_PATH
 from cbev.data.layout import check_roots
+from cbev.experiments import (aerial_arrays, evaluation_jobs, split_setting, table_evaluations,
+                              training_jobs, variant_overlay)
 
 
 validate(config, schema=str(SCHEMA_PATH))
@@ -40,3 +44,60 @@ def dataset_root(name):
 
 def prepared(name, filename):
     return f"{PREPARED}/{name}/{filename}"
+
+
+ARRAYS = ["pano", "aerial_stage1", "aerial_stage2", "aerial_cross"]
+
+
+def prepared_inputs(name):
+    return [prepared(name, "queries.csv"), prepared(name, "references.csv")] + [
+        prepared(name, f"{a}.npy") for a in ARRAYS
+    ]
+
+
+def model_path(train, orientation, stage, variant):
+    """Stage-1 models exist only as default and metric19; other variants share the default's."""
+    if stage == "stage1" and variant != "metric19":
+        variant = "default"
+    return f"results/models/{train}/{orientation}/{stage}/{variant}/model.pt"
+
+
+def mining_model(wildcards):
+    """Stage 2 mines its hard negatives with the matching stage-1 model."""
+    if wildcards.stage != "stage2":
+        return []
+    return model_path(wildcards.train, wildcards.orientation, "stage1", wildcards.variant)
+
+
+def stage2_model(wildcards):
+    job = EVALS[(EVALS.train == wildcards.train) & (EVALS.test == wildcards.test)
+                & (EVALS.orientation == wildcards.orientation) & (EVALS.variant == wildcards.variant)]
+    if len(job) and not job.stage2.any():
+        return []
+    return model_path(wildcards.train, wildcards.orientation, "stage2", wildcards.variant)
+
+
+def variant_config_json(variant, stage):
+    """The sections training and evaluation read, with the variant's overlay applied."""
+    merged = deep_merge(config, variant_overlay(config, variant, stage))
+    keys = ("seed", "device", "datasets", "protocol", "model", "train", "eval")
+    return json.dumps({k: merged[k] for k in keys}, sort_keys=True, separators=(",", ":"))
+
+
+def result_labels(train, test):
+    """Dataset and split labels of the result rows ('cvusa->cvact' for cross-dataset jobs)."""
+    tr, te = split_setting(train), split_setting(test)
+    dataset = te[0] if tr[0] == te[0] else f"{tr[0]}->{te[0]}"
+    return f"--label-dataset {dataset} --label-split {te[1]}"
+
+
+def eval_csv(job):
+    return f"results/eval/{job.test}/{job.orientation}/{job.train}/{job.variant}.csv"
+
+
+def table_eval_csvs(number):
+    return [eval_csv(job) for job in table_evaluations(config, number).itertuples()]
+
+
+TRAINS = training_jobs(config)
+EVALS = evaluation_jobs(config)

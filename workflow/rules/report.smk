@@ -1,4 +1,4 @@
-# Reporting: result rows -> tables (Markdown, LaTeX) and figures.
+# Reporting: result rows -> tables (Markdown, LaTeX), the comparison, and figures.
 
 
 rule side_lengths:
@@ -15,7 +15,7 @@ rule side_lengths:
         ENV
     shell:
         "python -m cbev table5 --prepared {params.prepared} --out {output} "
-        "--config-json {params.cfg:q} 2>&1 | tee {log}"
+        "--config-json {params.cfg:q} > {log} 2>&1"
 
 
 rule render_table:
@@ -23,7 +23,7 @@ rule render_table:
         results="results/data/table{number}.csv",
         published="results/published.csv",
     output:
-        md="tables/table{number}.md",
+        md=report("tables/table{number}.md", category="Tables"),
         tex="tables/table{number}.tex",
     log:
         "logs/render_table{number}.log",
@@ -31,14 +31,14 @@ rule render_table:
         ENV
     shell:
         "python -m cbev render-table {wildcards.number} --results {input.results} "
-        "--out-dir tables 2>&1 | tee {log}"
+        "--out-dir tables > {log} 2>&1"
 
 
 rule sample_figure:
     input:
         synthetic_folder("vigor"),
     output:
-        report("figures/vigor_samples.png", caption="../report/vigor_samples.rst", category="Data"),
+        report("figures/vigor_samples.png", caption="../report/vigor_samples.rst", category="Figures"),
     params:
         root=lambda wc: dataset_root("vigor"),
         cfg=cfg_json("seed"),
@@ -48,13 +48,74 @@ rule sample_figure:
         ENV
     shell:
         "python -m cbev sample-figure --root {params.root} --out {output} "
-        "--config-json {params.cfg:q} 2>&1 | tee {log}"
+        "--config-json {params.cfg:q} > {log} 2>&1"
+
+
+rule table1:
+    input:
+        "tables/table1.md",
+        "tables/table1.tex",
+
+
+rule table2:
+    input:
+        "tables/table2.md",
+        "tables/table2.tex",
+
+
+rule table3:
+    input:
+        "tables/table3.md",
+        "tables/table3.tex",
+
+
+rule table4:
+    input:
+        "tables/table4.md",
+        "tables/table4.tex",
 
 
 rule table5:
     input:
         "tables/table5.md",
         "tables/table5.tex",
+
+
+rule table6:
+    input:
+        "tables/table6.md",
+        "tables/table6.tex",
+
+
+rule table7:
+    input:
+        "tables/table7.md",
+        "tables/table7.tex",
+
+
+rule ablation_stride:
+    input:
+        [eval_csv(j) for j in EVALS[EVALS.table == 3].itertuples()],
+
+
+rule ablation_prior:
+    input:
+        [eval_csv(j) for j in table_evaluations(config, 3)[lambda d: d.variant == "default"].itertuples()],
+
+
+rule ablation_k:
+    input:
+        rules.ablation_prior.input,
+
+
+rule ablation_boundary:
+    input:
+        [eval_csv(j) for j in EVALS[EVALS.table == 7].itertuples()],
+
+
+rule ablation_pixel_size:
+    input:
+        [eval_csv(j) for j in EVALS[EVALS.table == 6].itertuples()],
 
 
 rule figures:
@@ -64,5 +125,5 @@ rule figures:
 
 rule tables:
     input:
-        rules.table5.input,
+        expand("tables/table{n}.{ext}", n=range(1, 8), ext=["md", "tex"]),
         rules.figures.input,

@@ -42,7 +42,7 @@ $defs:
       temperature: {type: number, exclusiveMinimum: 0}
       min_distance_m: {type: number, minimum: 0}
       checkpoint_every: {$ref: "#/$defs/posint"}
-required: [flavour, seed, device, data_dir, datasets, synthetic, prepare, protocol, model, train]
+required: [flavour, seed, device, data_dir, datasets, synthetic, prepare, protocol, model, train, eval]
 properties:
   flavour: {type: string, enum: [synthetic, smoke, paper, synthetic_seeds]}
   seed: {type: integer, minimum: 0}
@@ -165,3 +165,12 @@ properties:
       num_workers: {type: integer, minimum: 0}
       stage1: {$ref: "#/$defs/train_stage"}
       stage2: {$ref: "#/$defs/train_stage"}
+  eval:
+    type: object
+    additionalProperties: false
+    required: [k, ks, prior_temperature, rerank_chunk]
+    properties:
+      k: {$ref: "#/$defs/posint"}
+      ks: {type: array, items: {$ref: "#/$defs/posint"}, minItems: 1}
+      prior_temperature: {type: number, exclusiveMinimum: 0}
+      rerank_chunk: {$ref: "#/$defs/posint"}

@@ -1,0 +1,182 @@
+"""Evaluation of one (train, test) setting: stage-1 retrieval, C-BEV reranking, pose errors -> result rows.
+
+Everything needed by the paper's tables is computed from one pass: the stage-1 top-K candidates
+(K = the largest k of the ablation, capped at the number of references), their BEV scores, and from
+those the reranked ranks for each k in `eval.ks`, with and without the stage-1 prior.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import torch
+from tqdm import tqdm
+
+from cbev.config import config_hash
+from cbev.data.dataset import ImageDataset, PreparedData, fixed_test_headings
+from cbev.eval.metrics import angle_errors, hit_rate, one_percent_k, recall_at_k, rerank_ranks, rerank_scores
+from cbev.eval.retrieval import retrieve
+from cbev.models.matching import score_volume, score_volume_candidates
+from cbev.models.pose import expected_pose
+from cbev.report.results import result_frame
+from cbev.train.trainer import build_model, embed, resolve_device
+
+RECALL_KS = (1, 5, 10)
+
+
+@dataclass(frozen=True)
+class Setting:
+    """What one evaluation job measures; `dataset`/`split` label its result rows."""
+
+    dataset: str          # result label, e.g. 'vigor' or 'cvusa->cvact'
+    split: str            # result label, e.g. 'same'
+    benchmark: str        # the test benchmark in the prepared data
+    orientation: str      # 'known' | 'unknown'
+    variant: str = ""     # '' for the paper's default setup
+    aerial_stage1: str = "aerial_stage1"
+    aerial_stage2: str = "aerial_stage2"
+
+
+def load_model(path: str | Path, device: torch.device) -> torch.nn.Module:
+    payload = torch.load(path, map_location=device, weights_only=True)
+    model = build_model(payload["stage"], payload["model_config"], payload["dataset"], payload["orientation"])
+    model.load_state_dict(payload["model"])
+    return model.to(device).eval()
+
+
+def _test_set(data: PreparedData, setting: Setting, seed: int):
+    rows = data.split_rows(setting.benchmark, "test")
+    refs = data.reference_rows(setting.benchmark, "test")
+    local = np.full(len(data.references), -1, dtype=np.int64)
+    local[refs] = np.arange(len(refs))
+    positives = local[data.queries["pos"].to_numpy()[rows]]
+    if (positives < 0).any():
+        raise ValueError("a test query's positive is not in the test reference database")
+    width = data.arrays["pano"].shape[2]
+    headings = (fixed_test_headings(len(rows), width, seed) if setting.orientation == "unknown"
+                else np.zeros(len(rows)))
+    return rows, refs, positives, headings
+
+
+@torch.no_grad()
+def bev_maps(model, data: PreparedData, array: str, rows: np.ndarray, device, headings=None,
+             batch_size: int = 64, desc: str = "") -> tuple[torch.Tensor, torch.Tensor | None]:
+    """F_A of aerial rows (headings None) or (F_B, mask) of panorama rows, on the CPU."""
+    loader = torch.utils.data.DataLoader(ImageDataset(data.arrays[array], rows, headings), batch_size=batch_size)
+    maps, mask = [], None
+    for x in tqdm(loader, desc=desc, leave=False):
+        if headings is None:
+            maps.append(model.encode_aerial(x.to(device)).float().cpu())
+        else:
+            f, m = model.encode_pano(x.to(device))
+            maps.append(f.float().cpu())
+            mask = m[:1].float().cpu()
+    return torch.cat(maps), mask
+
+
+def evaluate(config: dict, prepared: str | Path, setting: Setting, stage1: str | Path,
+             stage2: str | Path | None = None) -> pd.DataFrame:
+    """Result rows (see cbev.report.results) of the baseline and, with `stage2`, of C-BEV."""
+    device = resolve_device(config["device"])
+    ecfg = config["eval"]
+    seed = int(config["seed"])
+    data = PreparedData.open(prepared)
+    rows, refs, positives, headings = _test_set(data, setting, seed)
+    n_refs = len(refs)
+    convention = config["protocol"]["r1p_convention"]
+    k1p = one_percent_k(n_refs, convention)
+    out: list[dict] = []
+
+    def add(method: str, metric: str, value: float, variant: str = setting.variant) -> None:
+        out.append({"dataset": setting.dataset, "split": setting.split, "orientation": setting.orientation,
+                    "method": method, "variant": variant, "metric": metric, "value": round(float(value), 4)})
+
+    def recalls(method: str, ranks: np.ndarray, variant: str = setting.variant) -> None:
+        rec = recall_at_k(ranks, RECALL_KS + (k1p,))
+        for k in RECALL_KS:
+            add(method, f"r{k}", rec[k], variant)
+        add(method, "r1p", rec[k1p], variant)
+
+    model1 = load_model(stage1, device)
+    q_emb = embed(model1, data.arrays["pano"], rows, device, headings=headings, desc="embed queries")
+    r_emb = embed(model1, data.arrays[setting.aerial_stage1], refs, device, desc="embed references")
+    del model1
+    k_max = min(max(list(ecfg["ks"]) + [ecfg["k"], k1p]), n_refs)
+    cand, prior, ranks1 = retrieve(q_emb, r_emb, positives, k_max, progress=False)
+    recalls("baseline", ranks1.numpy())
+    semi = None
+    if setting.dataset == "vigor":
+        ref_local = np.full(len(data.references), -1, dtype=np.int64)
+        ref_local[refs] = np.arange(n_refs)
+        semi = [" ".join(str(ref_local[int(s)]) for s in str(item).split() if ref_local[int(s)] >= 0)
+                for item in data.queries["semi"].to_numpy()[rows]]
+        add("baseline", "hit_rate", hit_rate(cand[:, 0], positives, semi))
+    if stage2 is None:
+        return _finish(out, config)
+
+    model2 = load_model(stage2, device)
+    f_aerial, _ = bev_maps(model2, data, setting.aerial_stage2, refs, device, desc="F_A")
+    f_bev, mask = bev_maps(model2, data, "pano", rows, device, headings=headings, desc="F_B")
+    bev = torch.empty(len(rows), k_max)
+    chunk = max(1, ecfg["rerank_chunk"])
+    for start in tqdm(range(0, len(rows), chunk), desc="rerank", leave=False):
+        sl = slice(start, start + chunk)
+        cands = f_aerial[cand[sl]]  # (q, K, c, l_A, l_A)
+        vol = score_volume_candidates(cands, f_bev[sl], mask.expand(cands.shape[0], -1, -1, -1),
+                                      model2.n_theta, model2.n_t) / model2.temperature
+        bev[sl] = torch.logsumexp(vol.flatten(2), dim=2)
+    for k in sorted(set(ecfg["ks"]) | {ecfg["k"]}):
+        kk = min(k, k_max)
+        for use_prior in (True, False):
+            final = rerank_scores(prior[:, :kk], bev[:, :kk], use_prior, prior_temperature=ecfg["prior_temperature"],
+                                  bev_temperature=1.0)
+            ranks = rerank_ranks(cand[:, :kk], final, torch.as_tensor(positives), ranks1).numpy()
+            default = k == ecfg["k"]
+            if default and use_prior:
+                recalls("cbev", ranks)
+                if semi is not None:
+                    top1 = cand[:, :kk].gather(1, final.argmax(1, keepdim=True))
+                    add("cbev", "hit_rate", hit_rate(top1, positives, semi))
+            if use_prior and not setting.variant:
+                recalls("cbev", ranks, f"k{k}")
+            if default and not setting.variant:
+                recalls("cbev", ranks, "prior" if use_prior else "noprior")
+    if setting.dataset == "vigor":
+        _pose_rows(model2, data, rows, refs, positives, headings, f_aerial, f_bev, mask, add, chunk)
+    return _finish(out, config)
+
+
+def _pose_rows(model, data, rows, refs, positives, headings, f_aerial, f_bev, mask, add, chunk) -> None:
+    """Pose errors on matching pairs (query vs its positive), and those of a guess at the aerial centre."""
+    l_A, stride = f_aerial.shape[-1], data.arrays["aerial_stage2"].shape[1] / f_aerial.shape[-1]
+    preds = []
+    for start in range(0, len(rows), chunk):
+        sl = slice(start, start + chunk)
+        vol = score_volume(f_aerial[positives[sl]], f_bev[sl], mask.expand(len(f_bev[sl]), -1, -1, -1),
+                           model.n_theta, model.n_t) / model.temperature
+        preds.append(expected_pose(vol, l_A, model.l_B))
+    row = torch.cat([p.row for p in preds]).numpy()
+    col = torch.cat([p.col for p in preds]).numpy()
+    heading = torch.cat([p.heading for p in preds]).numpy()
+    q = data.queries.iloc[rows]
+    true_r, true_c = q["cam_row_stage2"].to_numpy(), q["cam_col_stage2"].to_numpy()
+    mpp = data.references["m_per_px_stage2"].to_numpy()[refs[positives]]
+    # Cell i of a stride-s map covers pixels [s i, s (i + 1)): its centre is at s (i + 0.5).
+    err = np.hypot((row + 0.5) * stride - true_r, (col + 0.5) * stride - true_c) * mpp
+    centre = data.arrays["aerial_stage2"].shape[1] / 2
+    guess = np.hypot(centre - true_r, centre - true_c) * mpp
+    for method, e in (("cbev", err), ("centre_guess", guess)):
+        add(method, "mean_m", e.mean())
+        add(method, "median_m", np.median(e))
+    if model.n_theta > 1:
+        e = angle_errors(heading, headings)
+        add("cbev", "mean_deg", e.mean())
+        add("cbev", "median_deg", np.median(e))
+
+
+def _finish(rows: list[dict], config: dict) -> pd.DataFrame:
+    return result_frame(rows, r1p_convention=config["protocol"]["r1p_convention"],
+                        labels=config["datasets"]["vigor"]["labels"], seed=config["seed"],
+                        config_hash=config_hash({k: config[k] for k in ("model", "train", "prepare", "eval")}))

@@ -1,0 +1,107 @@
+"""The experiment grid behind tables 1-7: every training and evaluation job as one row of a table.
+
+The workflow turns these tables into Paramspace wildcards; nothing here runs anything.
+
+A *training setting* is "<dataset>-<benchmark>" (vigor-same, vigor-cross, cvusa-main, cvact-val;
+CVACT-Test shares CVACT-Val's training split, so it is evaluated with the cvact-val models).
+Variants are config overlays (see `variant_overlay`): strideN (Table 3), mindist50 (Table 7),
+metric19 (Table 6's baseline* and C-BEV*: aerials at the cross-dataset metric pixel size).
+"""
+from __future__ import annotations
+
+import pandas as pd
+
+ORIENTATIONS = ("known", "unknown")
+MAIN_TRAIN = ("vigor-same", "vigor-cross", "cvusa-main", "cvact-val")
+DEFAULT = "default"
+
+
+def stride_variants(config: dict) -> list[str]:
+    """Table 3's strides that differ from the configured default (which the default runs cover)."""
+    return [f"stride{s}" for s in sorted(int(k) for k in config["model"]["stage2"]["channels"])
+            if int(s) != config["model"]["stage2"]["stride"] and s in (4, 8, 16)]
+
+
+def training_jobs(config: dict) -> pd.DataFrame:
+    """Rows: train (setting), orientation, stage, variant."""
+    rows = []
+    for train in MAIN_TRAIN:
+        for o in ORIENTATIONS:
+            rows += [(train, o, "stage1", DEFAULT), (train, o, "stage2", DEFAULT)]
+    for train in ("vigor-same", "vigor-cross"):
+        rows += [(train, "known", "stage2", v) for v in stride_variants(config)]
+        rows += [(train, o, "stage2", "mindist50") for o in ORIENTATIONS]
+    for train in ("cvusa-main", "cvact-val"):
+        rows += [(train, o, stage, "metric19") for o in ORIENTATIONS for stage in ("stage1", "stage2")]
+    return pd.DataFrame(rows, columns=["train", "orientation", "stage", "variant"])
+
+
+def evaluation_jobs(config: dict) -> pd.DataFrame:
+    """Rows: table, train, test (setting), orientation, variant, stage2 (whether C-BEV is evaluated)."""
+    rows = []
+    for train, tests in (("vigor-same", ["vigor-same"]), ("vigor-cross", ["vigor-cross"]),
+                         ("cvusa-main", ["cvusa-main"]), ("cvact-val", ["cvact-val", "cvact-test"])):
+        for test in tests:
+            for o in ORIENTATIONS:
+                rows.append((1 if train.startswith("vigor") else 2, train, test, o, DEFAULT, True))
+    for train in ("vigor-same", "vigor-cross"):
+        rows += [(3, train, train, "known", v, True) for v in stride_variants(config)]
+        rows += [(7, train, train, o, "mindist50", True) for o in ORIENTATIONS]
+    for train, test in (("cvusa-main", "cvact-val"), ("cvact-val", "cvusa-main")):
+        for o in ORIENTATIONS:
+            rows += [(6, train, test, o, DEFAULT, False), (6, train, test, o, "metric19", True)]
+    return pd.DataFrame(rows, columns=["table", "train", "test", "orientation", "variant", "stage2"])
+
+
+def split_setting(setting: str) -> tuple[str, str]:
+    """'vigor-same' -> ('vigor', 'same')."""
+    dataset, benchmark = setting.split("-", 1)
+    return dataset, benchmark
+
+
+def variant_overlay(config: dict, variant: str, stage: str) -> dict:
+    """The config overlay that a variant applies to the training / evaluation of `stage`."""
+    if variant == DEFAULT:
+        return {}
+    if variant.startswith("stride"):
+        stride = int(variant[len("stride"):])
+        s2 = config["model"]["stage2"]
+        scale = s2["stride"] / stride
+        # Same metric extents as the default: BEV side and search region scale with the cell size.
+        l_b = {d: max(2, int(round(v * scale))) | 1 if v > 1 else v for d, v in s2["l_B"].items()}
+        n_t = {d: max(1, int(round(v * scale))) if v > 1 else 1 for d, v in s2["n_t"].items()}
+        for d, sizes in config["prepare"]["sizes"].items():
+            l_a = sizes["aerial_px"] // stride
+            if s2["n_t"][d] == 1:  # one-to-one datasets: the BEV covers the whole aerial
+                l_b[d] = l_a
+            l_b[d] = min(l_b[d], l_a)
+            n_t[d] = min(n_t[d], l_a - l_b[d] + 1)
+        return {"model": {"stage2": {"stride": stride, "l_B": l_b, "n_t": n_t}}}
+    if variant == "mindist50":
+        return {"train": {"stage2": {"min_distance_m": 50.0}}}
+    if variant == "metric19":
+        return {}
+    raise ValueError(f"unknown variant {variant!r}")
+
+
+def aerial_arrays(variant: str) -> tuple[str, str]:
+    """The prepared aerial arrays (stage 1, stage 2) a variant trains and tests on."""
+    if variant == "metric19":
+        return "aerial_cross", "aerial_cross"
+    return "aerial_stage1", "aerial_stage2"
+
+
+def table_evaluations(config: dict, table: int) -> pd.DataFrame:
+    """The evaluation jobs whose rows a table shows."""
+    jobs = evaluation_jobs(config)
+    vigor = jobs["train"].str.startswith("vigor")
+    default = jobs["variant"] == DEFAULT
+    select = {
+        1: (jobs["table"] == 1),
+        2: (jobs["table"] == 2),
+        3: ((jobs["table"] == 1) & (jobs["orientation"] == "known")) | (jobs["table"] == 3),
+        4: (jobs["table"] == 1),
+        6: (jobs["table"] == 6),
+        7: ((jobs["table"] == 1) & vigor & default) | (jobs["table"] == 7),
+    }[table]
+    return jobs[select]

@@ -1,0 +1,50 @@
+# Evaluation: stage-1 retrieval, C-BEV reranking and pose errors, one result CSV per job.
+
+
+rule evaluate:
+    input:
+        prepared=lambda wc: prepared_inputs(split_setting(wc.test)[0]),
+        stage1=lambda wc: model_path(wc.train, wc.orientation, "stage1", wc.variant),
+        stage2=stage2_model,
+    output:
+        "results/eval/{test}/{orientation}/{train}/{variant}.csv",
+    params:
+        prepared=lambda wc: f"{PREPARED}/{split_setting(wc.test)[0]}",
+        benchmark=lambda wc: split_setting(wc.test)[1],
+        labels=lambda wc: result_labels(wc.train, wc.test),
+        aerial=lambda wc: aerial_arrays(wc.variant),
+        variant=lambda wc: "" if wc.variant == "default" else wc.variant,
+        stage2=lambda wc, input: f"--stage2 {input.stage2}" if input.stage2 else "",
+        cfg=lambda wc: variant_config_json(wc.variant, "stage2"),
+    threads: 1
+    resources:
+        gpu=1,
+        mem_mb=16000,
+        runtime=240,
+    log:
+        "logs/eval/{test}_{orientation}_{train}_{variant}.log",
+    benchmark:
+        "results/benchmarks/eval_{test}_{orientation}_{train}_{variant}.tsv"
+    conda:
+        ENV
+    shell:
+        "python -m cbev evaluate --prepared {params.prepared} --benchmark {params.benchmark} "
+        "--orientation {wildcards.orientation} --stage1 {input.stage1} {params.stage2} "
+        "--variant {params.variant:q} {params.labels} --aerial-stage1 {params.aerial[0]} "
+        "--aerial-stage2 {params.aerial[1]} --threads {threads} --config-json {params.cfg:q} "
+        "--out {output} > {log} 2>&1"
+
+
+rule collect_table:
+    input:
+        lambda wc: table_eval_csvs(int(wc.number)),
+    output:
+        "results/data/table{number}.csv",
+    wildcard_constraints:
+        number="[123467]",
+    log:
+        "logs/collect_table{number}.log",
+    conda:
+        ENV
+    shell:
+        "python -m cbev collect {input} --out {output} > {log} 2>&1"

@@ -1,0 +1,33 @@
+# Training: stage 1 (the baseline) and stage 2 (C-BEV) for every setting and variant of the grid.
+
+
+rule train:
+    input:
+        prepared=lambda wc: prepared_inputs(split_setting(wc.train)[0]),
+        mining=mining_model,
+    output:
+        model="results/models/{train}/{orientation}/{stage}/{variant}/model.pt",
+        log_csv="results/models/{train}/{orientation}/{stage}/{variant}/log.csv",
+    params:
+        prepared=lambda wc: f"{PREPARED}/{split_setting(wc.train)[0]}",
+        benchmark=lambda wc: split_setting(wc.train)[1],
+        out=lambda wc, output: str(Path(output.model).parent),
+        aerial=lambda wc: aerial_arrays(wc.variant)[0 if wc.stage == "stage1" else 1],
+        mining=lambda wc, input: f"--mining-model {input.mining}" if input.mining else "",
+        cfg=lambda wc: variant_config_json(wc.variant, wc.stage),
+    threads: 1
+    resources:
+        gpu=1,
+        mem_mb=16000,
+        runtime=1440,
+    log:
+        "logs/train/{train}_{orientation}_{stage}_{variant}.log",
+    benchmark:
+        "results/benchmarks/train_{train}_{orientation}_{stage}_{variant}.tsv"
+    conda:
+        ENV
+    shell:
+        "python -m cbev train {wildcards.stage} --prepared {params.prepared} "
+        "--benchmark {params.benchmark} --orientation {wildcards.orientation} --out {params.out} "
+        "--aerial {params.aerial} {params.mining} --threads {threads} --config-json {params.cfg:q} "
+        "> {log} 2>&1"
