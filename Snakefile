@@ -26,6 +26,13 @@ include: "workflow/rules/eval.smk"
 include: "workflow/rules/report.smk"
 
 
+localrules:
+    collect_table,
+    render_table,
+    side_lengths,
+    sample_figure,
+
+
 rule all:
     default_target: True
     input:

@@ -42,7 +42,11 @@ def _synth(args: argparse.Namespace, config: dict) -> None:
 
     writer = {"vigor": synthetic.write_vigor, "cvusa": synthetic.write_cvusa,
               "cvact": synthetic.write_cvact}[args.dataset]
-    writer(Path(args.out), config["synthetic"], config["synthetic"]["seed"])
+    # Writers put dataset <name> into <out_dir>/<name>; --out names that folder itself.
+    out = Path(args.out)
+    if out.name != args.dataset:
+        raise CbevError(f"--out must end in /{args.dataset}", key="--out")
+    writer(out.parent, config["synthetic"], config["synthetic"]["seed"])
 
 
 @command("prepare")
@@ -175,7 +179,7 @@ def main(argv: list[str] | None = None) -> int:
         from cbev.config import load_config
 
         overlay = json.loads(args.config_json) if args.config_json else None
-        config = load_config(args.config, overrides=overlay)
+        config = load_config(args.config, overrides=overlay, consistency=overlay is None)
         _set_threads(args.threads)
         COMMANDS[args.command](args, config)
     except CbevError as exc:

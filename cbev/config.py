@@ -50,7 +50,7 @@ def _schema() -> dict:
         return yaml.safe_load(handle)
 
 
-def validate(config: dict, source: str = "config") -> dict:
+def validate(config: dict, source: str = "config", consistency: bool = True) -> dict:
     """Validate against the schema and the cross-key rules; raise ConfigError naming the key."""
     import jsonschema
 
@@ -63,7 +63,8 @@ def validate(config: dict, source: str = "config") -> dict:
         if err.validator == "additionalProperties":
             message = f"unknown key: {message}"
         raise ConfigError(message, path=source, key=key)
-    check_consistency(config, source)
+    if consistency:
+        check_consistency(config, source)
     return config
 
 
@@ -89,8 +90,12 @@ def check_consistency(config: dict, source: str = "config") -> None:
 
 
 def load_config(paths: Iterable[str | Path] = (), overrides: dict | None = None,
-                with_default: bool = True) -> dict:
-    """Merge the default config, the given YAML files and `overrides`; validate the result."""
+                with_default: bool = True, consistency: bool = True) -> dict:
+    """Merge the default config, the given YAML files and `overrides`; validate the result.
+
+    `consistency=False` skips the checks across sections: the workflow passes each job only the
+    sections it reads (on top of the defaults), having checked the whole config when it was parsed.
+    """
     config: dict[str, Any] = read_yaml(DEFAULT_CONFIG) if with_default else {}
     names = [str(DEFAULT_CONFIG)] if with_default else []
     for path in paths:
@@ -99,7 +104,8 @@ def load_config(paths: Iterable[str | Path] = (), overrides: dict | None = None,
     if overrides:
         config = deep_merge(config, overrides)
         names.append("overrides")
-    return validate(config, source=" + ".join(Path(n).name if n != "overrides" else n for n in names))
+    return validate(config, source=" + ".join(Path(n).name if n != "overrides" else n for n in names),
+                    consistency=consistency)
 
 
 def config_hash(section: Any) -> str:

@@ -11,6 +11,10 @@ from typing import IO, Iterator
 import numpy as np
 
 
+_UMASK = os.umask(0)
+os.umask(_UMASK)
+
+
 @contextlib.contextmanager
 def atomic_path(path: str | Path) -> Iterator[Path]:
     """Yield a temporary path beside `path`; rename it into place only on success."""
@@ -21,6 +25,7 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
     tmp_path = Path(tmp)
     try:
         yield tmp_path
+        os.chmod(tmp_path, 0o666 & ~_UMASK)  # mkstemp makes 0600 files; outputs get the usual mode
         os.replace(tmp_path, path)
     finally:
         if tmp_path.exists():
@@ -45,7 +50,7 @@ def write_text(path: str | Path, text: str) -> None:
         handle.write(text)
 
 
-def write_csv(frame, path: str | Path, float_format: str = "%.6g") -> None:
+def write_csv(frame, path: str | Path, float_format: str = "%.12g") -> None:
     """Write a pandas DataFrame as CSV with a fixed float format (same data, same bytes)."""
     buffer = io.StringIO()
     frame.to_csv(buffer, index=False, float_format=float_format, lineterminator="\n")

@@ -25,8 +25,8 @@ prepare:
   # centre crop or pad to aerial_px. The synthetic sizes are the paper's divided by 6.
   sizes:
     vigor: {aerial_px: 64, pano_size: [64, 128], stage2_m_per_px: 1.008}
-    cvusa: {aerial_px: 64, pano_size: [24, 128], stage2_m_per_px: 3.18}
-    cvact: {aerial_px: 64, pano_size: [24, 128], stage2_m_per_px: 1.14}
+    cvusa: {aerial_px: 64, pano_size: [32, 176], stage2_m_per_px: 3.18}
+    cvact: {aerial_px: 64, pano_size: [32, 176], stage2_m_per_px: 1.14}
   cross_dataset_m_per_px: 1.14   # Table 6's baseline* / C-BEV* (19.0 cm/px at paper scale)
 
 protocol:

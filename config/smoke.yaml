@@ -5,10 +5,11 @@ synthetic:
   cvusa: {n_train: 64, n_test: 32, aerial_px: 64, pano_size: [32, 176]}
   cvact: {n_train: 64, n_val: 32, n_test: 32, aerial_px: 64, pano_size: [64, 128]}
 prepare:
+  val_block_m: 40.0
   sizes:
     vigor: {aerial_px: 32, pano_size: [32, 64], stage2_m_per_px: 2.016}
-    cvusa: {aerial_px: 32, pano_size: [16, 64], stage2_m_per_px: 6.36}
-    cvact: {aerial_px: 32, pano_size: [16, 64], stage2_m_per_px: 2.28}
+    cvusa: {aerial_px: 32, pano_size: [32, 128], stage2_m_per_px: 6.36}
+    cvact: {aerial_px: 32, pano_size: [32, 128], stage2_m_per_px: 2.28}
   cross_dataset_m_per_px: 2.28
 model:
   backbone: {name: convnext_atto, pretrained: false, depths: [1, 1, 1, 1], dims: [8, 16, 16, 16]}
@@ -22,4 +23,4 @@ model:
     n_theta_unknown: 8
 train:
   stage1: {epochs: 2, batch_size: 16, checkpoint_every: 5}
-  stage2: {epochs: 2, batch_size: 16, checkpoint_every: 5}
+  stage2: {epochs: 2, batch_size: 4, checkpoint_every: 5}

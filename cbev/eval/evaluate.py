@@ -145,7 +145,26 @@ def evaluate(config: dict, prepared: str | Path, setting: Setting, stage1: str |
                 recalls("cbev", ranks, "prior" if use_prior else "noprior")
     if setting.dataset == "vigor":
         _pose_rows(model2, data, rows, refs, positives, headings, f_aerial, f_bev, mask, add, chunk)
+    if not setting.variant:
+        _name_default_variants(out, config)
     return _finish(out, config)
+
+
+def _name_default_variants(out: list[dict], config: dict) -> None:
+    """The default C-BEV run is also the ablations' row for its own stride and minimum distance: name it
+    so (e.g. 'stride4' on the synthetic config, 'stride8' on the paper's), so a table never shows it in the
+    row of a stride or distance it did not use."""
+    stride = config["model"]["stage2"]["stride"]
+    min_dist = config["train"]["stage2"]["min_distance_m"]
+    extra = []
+    for row in out:
+        if row["method"] != "cbev" or row["variant"]:
+            continue
+        if row["metric"].startswith("r"):
+            extra.append({**row, "variant": f"stride{stride}"})
+        elif row["metric"].endswith(("_m", "_deg")) and float(min_dist).is_integer():
+            extra.append({**row, "variant": f"mindist{int(min_dist)}"})
+    out.extend(extra)
 
 
 def _pose_rows(model, data, rows, refs, positives, headings, f_aerial, f_bev, mask, add, chunk) -> None:

@@ -16,6 +16,7 @@ import torch
 from torch.utils.data import DataLoader
 from tqdm import tqdm
 
+from cbev.config import config_hash
 from cbev.data.dataset import ImageDataset, PairDataset, PreparedData
 from cbev.io import torch_save, write_csv
 from cbev.train import distributed as dist_utils
@@ -23,6 +24,13 @@ from cbev.train.checkpoint import latest_checkpoint, load_checkpoint, save_check
 from cbev.train.losses import in_batch_recall_at_1, similarity_logits
 from cbev.train.sampler import HardNegativeBatchSampler
 from cbev.train.schedule import cosine_with_warmup
+
+
+def _checkpoint_hash(path: Path) -> str | None:
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)["extra"].get("config_hash")
+    except Exception:  # unreadable: treated as foreign, so the run starts afresh
+        return None
 
 
 def resolve_device(name: str) -> torch.device:
@@ -143,7 +151,16 @@ def train(stage: str, config: dict, prepared: str | Path, benchmark: str, orient
 
     start_epoch, start_batch, history = 0, 0, []
     ckpt_dir = out_dir / "checkpoints"
+    # A checkpoint is resumed only if it was written by this very job (same config, data and stage);
+    # a stale one from an earlier config is set aside, never mixed in.
+    run_hash = config_hash({"stage": stage, "model": config["model"], "train": tcfg, "seed": seed,
+                            "benchmark": benchmark, "orientation": orientation, "aerial": aerial_array,
+                            "rows": len(rows), "mining": str(mining_model)})
     last = latest_checkpoint(ckpt_dir)
+    if last is not None and _checkpoint_hash(last) != run_hash:
+        print(f"ignoring {last}: written by another configuration")
+        last.unlink()
+        last = None
     if last is not None:
         state = load_checkpoint(last, model=net, optimizer=optimizer, scheduler=scheduler, sampler=sampler,
                                 map_location=device)
@@ -187,7 +204,8 @@ def train(stage: str, config: dict, prepared: str | Path, benchmark: str, orient
             if (i + 1) % tcfg["checkpoint_every"] == 0 and i + 1 < len(batches) and dist_utils.is_main():
                 save_checkpoint(ckpt_dir / "last.pt", model=net, optimizer=optimizer, scheduler=scheduler,
                                 sampler=sampler.state_dict(position=i + 1), epoch=epoch, step=i + 1,
-                                extra={"epoch": epoch, "batch": i + 1, "history": history})
+                                extra={"epoch": epoch, "batch": i + 1, "history": history,
+                                       "config_hash": run_hash})
         history = history + [{"epoch": epoch + 1, "loss": float(np.mean(losses)) if losses else float("nan"),
                               "lr": optimizer.param_groups[0]["lr"],
                               "in_batch_r1": float(np.mean(recalls)) if recalls else float("nan"),
@@ -196,7 +214,8 @@ def train(stage: str, config: dict, prepared: str | Path, benchmark: str, orient
         if dist_utils.is_main():
             save_checkpoint(ckpt_dir / "last.pt", model=net, optimizer=optimizer, scheduler=scheduler,
                             sampler=sampler.state_dict(position=0), epoch=epoch + 1, step=0,
-                            extra={"epoch": epoch + 1, "batch": 0, "history": history})
+                            extra={"epoch": epoch + 1, "batch": 0, "history": history,
+                                   "config_hash": run_hash})
             print(f"{stage} epoch {epoch + 1}: loss {history[-1]['loss']:.4f} "
                   f"in-batch R@1 {history[-1]['in_batch_r1']:.3f} ({history[-1]['seconds']:.1f} s)")
     final = out_dir / "model.pt"

@@ -30,7 +30,7 @@ rule evaluate:
     shell:
         "python -m cbev evaluate --prepared {params.prepared} --benchmark {params.benchmark} "
         "--orientation {wildcards.orientation} --stage1 {input.stage1} {params.stage2} "
-        "--variant {params.variant:q} {params.labels} --aerial-stage1 {params.aerial[0]} "
+        "--variant={params.variant} {params.labels} --aerial-stage1 {params.aerial[0]} "
         "--aerial-stage2 {params.aerial[1]} --threads {threads} --config-json {params.cfg:q} "
         "--out {output} > {log} 2>&1"
 

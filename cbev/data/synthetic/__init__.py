@@ -1,0 +1,39 @@
+"""The embedded synthetic world: seeded 2.5D cities rendered as aerial tiles and street-view
+panoramas, written in the real on-disk formats of VIGOR, CVUSA and CVACT.
+
+Public entry points: `generate_all(out_dir, cfg, seed)` writes out_dir/{vigor,cvusa,cvact};
+`write_vigor`, `write_cvusa`, `write_cvact` write one of them (into out_dir/<name>), and
+`write_sample_figure` draws aerial + panorama pairs of a written dataset. `cfg` is the
+`synthetic` section of the configuration; `DEFAULTS` mirrors config/config.yaml.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+from cbev.data.synthetic.cvact_writer import write_cvact
+from cbev.data.synthetic.cvusa_writer import write_cvusa
+from cbev.data.synthetic.vigor_writer import write_vigor
+
+DEFAULTS: dict = {
+    "seed": 0,
+    "vigor": {"tiles_per_side": 16, "panos_per_region": 2, "aerial_px": 128, "pano_size": [128, 256]},
+    "cvusa": {"n_train": 600, "n_test": 200, "aerial_px": 128, "pano_size": [64, 352]},
+    "cvact": {"n_train": 600, "n_val": 200, "n_test": 300, "aerial_px": 128, "pano_size": [128, 256]},
+}
+
+
+def generate_all(out_dir: str | Path, cfg: dict, seed: int | None = None) -> dict[str, Path]:
+    """Write all three synthetic datasets under out_dir; `seed` defaults to cfg['seed']."""
+    seed = int(cfg.get("seed", 0) if seed is None else seed)
+    return {"vigor": write_vigor(out_dir, cfg, seed), "cvusa": write_cvusa(out_dir, cfg, seed),
+            "cvact": write_cvact(out_dir, cfg, seed)}
+
+
+def write_sample_figure(*args, **kwargs):
+    """See `cbev.data.synthetic.sample_figure.write_sample_figure` (matplotlib is imported lazily)."""
+    from cbev.data.synthetic.sample_figure import write_sample_figure as _write
+
+    return _write(*args, **kwargs)
+
+
+__all__ = ["DEFAULTS", "generate_all", "write_vigor", "write_cvusa", "write_cvact", "write_sample_figure"]

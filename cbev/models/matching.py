@@ -1,0 +1,380 @@
+"""BEV matching: the score volume of every rotation and translation of a BEV template over an aerial map.
+
+Conventions (cbev/geo.py): slice i of a volume is the camera heading theta_i = i * 360 / n_theta degrees
+clockwise from north; the BEV template (camera frame, forward = up) is rotated clockwise as displayed by
+theta_i about its centre ((l_B - 1) / 2) and cross-correlated with the north-up aerial map. Translation
+index (i, j) is the valid correlation offset (i + o, j + o) with o = (l_A - l_B + 1 - n_t) // 2: rows run
+south, columns east. Scores are raw inner products of the masked template with the aerial map.
+
+All rotations are evaluated at once in the Fourier domain. The per-frequency channel contraction
+sum_c A_c(k) conj(T_c(k)) is one batched real GEMM: the aerial spectrum is stored as [Re A | Im A]
+(2c reals per frequency) and each template spectrum as the real matrix [[Re T, -Im T], [Im T, Re T]]
+(2c x 2 n_theta, columns interleaved so the product is a complex tensor in place). Only the part of the
+aerial map that valid offsets o .. o + n_t - 1 touch (n_t + l_B - 1 cells per axis) is transformed, at
+the smallest 5-smooth FFT size that holds it, so circular correlation equals valid correlation there.
+When n_t == 1 a single offset is scored and no FFT is used: one GEMM of flattened maps.
+
+Callers that score one aerial against many queries precompute `aerial_spectrum` once per aerial and
+`template_spectrum` once per query, then call `correlate_pairwise` or `correlate_candidates`.
+"""
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+__all__ = [
+    "MatchGeometry", "match_geometry", "rotation_angles", "rotate_templates",
+    "AerialSpectra", "TemplateSpectra", "aerial_spectrum", "template_spectrum",
+    "correlate_pairwise", "correlate_candidates",
+    "score_volume", "score_volume_pairwise", "score_volume_candidates",
+]
+
+
+def _fast_len(n: int) -> int:
+    """Smallest integer >= n whose prime factors are 2, 3 and 5 (fast FFT lengths)."""
+    m = n
+    while True:
+        r = m
+        for p in (2, 3, 5):
+            while r % p == 0:
+                r //= p
+        if r == 1:
+            return m
+        m += 1
+
+
+@dataclass(frozen=True)
+class MatchGeometry:
+    """Sizes of one matching problem: aerial side l_A, BEV side l_B, n_t translations per axis."""
+
+    l_A: int
+    l_B: int
+    n_t: int
+    use_fft: bool = True
+
+    @property
+    def offset(self) -> int:
+        """Valid-correlation offset o of translation index 0 (centres the n_t x n_t grid)."""
+        return (self.l_A - self.l_B + 1 - self.n_t) // 2
+
+    @property
+    def inner(self) -> bool:
+        """True when the single offset (n_t == 1) is scored as a plain inner product, without FFT."""
+        return not self.use_fft
+
+    @property
+    def span(self) -> int:
+        """Cells per axis of the aerial map that the kept offsets touch."""
+        return self.n_t + self.l_B - 1
+
+    @property
+    def fft_size(self) -> int:
+        """FFT length per axis: the smallest fast length that holds `span` (no wrap-around in kept outputs)."""
+        return _fast_len(self.span)
+
+    @property
+    def n_freq(self) -> int:
+        """Frequencies per map of the real 2-D FFT (fft_size x (fft_size // 2 + 1))."""
+        n = self.fft_size
+        return n * (n // 2 + 1)
+
+
+def match_geometry(l_A: int, l_B: int, n_t: int, method: str = "auto") -> MatchGeometry:
+    """Validated geometry; raises ValueError when the n_t x n_t offsets do not fit on the aerial map.
+
+    method: "auto" (inner product when n_t == 1, else FFT), "fft", or "inner" (only for n_t == 1).
+    """
+    if l_B < 1 or l_A < l_B:
+        raise ValueError(f"BEV side l_B = {l_B} must be between 1 and the aerial side l_A = {l_A}")
+    if n_t < 1 or n_t > l_A - l_B + 1:
+        raise ValueError(f"n_t = {n_t} must be between 1 and l_A - l_B + 1 = {l_A - l_B + 1} "
+                         f"(aerial side l_A = {l_A}, BEV side l_B = {l_B})")
+    if method not in ("auto", "fft", "inner"):
+        raise ValueError(f"method = {method!r} must be 'auto', 'fft' or 'inner'")
+    if method == "inner" and n_t != 1:
+        raise ValueError(f"method 'inner' scores a single offset and needs n_t = 1, got n_t = {n_t}")
+    use_fft = method == "fft" or (method == "auto" and n_t != 1)
+    return MatchGeometry(int(l_A), int(l_B), int(n_t), use_fft)
+
+
+def rotation_angles(n_theta: int) -> Tensor:
+    """Headings of the volume's slices in degrees clockwise from north: i * 360 / n_theta (float64)."""
+    return torch.arange(n_theta, dtype=torch.float64) * (360.0 / n_theta)
+
+
+def _compute_dtype(*tensors: Tensor) -> torch.dtype:
+    """float64 when any input is float64 (gradcheck), else float32 (also under autocast)."""
+    return torch.float64 if any(t.dtype == torch.float64 for t in tensors) else torch.float32
+
+
+class _full_precision:
+    """Context that disables autocast on the given device so the FFT and GEMMs run in float32."""
+
+    def __init__(self, device: torch.device) -> None:
+        self.ctx = torch.autocast(device_type=device.type, enabled=False) \
+            if device.type in ("cpu", "cuda", "xpu") else None
+
+    def __enter__(self) -> None:
+        if self.ctx is not None:
+            self.ctx.__enter__()
+
+    def __exit__(self, *exc: object) -> None:
+        if self.ctx is not None:
+            self.ctx.__exit__(*exc)
+
+
+@functools.lru_cache(maxsize=64)
+def _rotation_grid(l: int, n_theta: int, dtype: torch.dtype, device: torch.device) -> Tensor:
+    """grid_sample grid (n_theta, l, l, 2) rotating clockwise by i * 360 / n_theta, cached per device
+    (never modified in place; see `_rotation_grid_cpu`)."""
+    return _rotation_grid_cpu(l, n_theta).to(dtype=dtype, device=device)
+
+
+@functools.lru_cache(maxsize=64)
+def _rotation_grid_cpu(l: int, n_theta: int) -> Tensor:
+    """grid_sample grid (n_theta, l, l, 2) rotating an l x l map clockwise (as displayed) by i * 360 / n_theta.
+
+    align_corners=True puts pixel centres at 2 p / (l - 1) - 1, symmetric about the centre (l - 1) / 2 = 0
+    and equally spaced on both axes, so a quarter turn maps pixel centres onto pixel centres. The grid is
+    built in float64 and near-integer pixel coordinates are snapped, so multiples of 90 degrees sample
+    exactly at pixel centres.
+    """
+    theta = torch.deg2rad(rotation_angles(n_theta))
+    cos, sin = torch.cos(theta)[:, None, None], torch.sin(theta)[:, None, None]
+    half = (l - 1) / 2.0
+    d = torch.arange(l, dtype=torch.float64) - half
+    dy, dx = d[None, :, None], d[None, None, :]
+    # Output cell at azimuth a' (clockwise from up) shows the input at azimuth a' - theta:
+    # x_in = dx cos + dy sin, y_in = dy cos - dx sin (pixel offsets from the centre, y down).
+    x_in = dx * cos + dy * sin + half
+    y_in = dy * cos - dx * sin + half
+    x_in = torch.where((x_in - x_in.round()).abs() < 1e-9, x_in.round(), x_in)
+    y_in = torch.where((y_in - y_in.round()).abs() < 1e-9, y_in.round(), y_in)
+    return torch.stack([x_in / half - 1.0, y_in / half - 1.0], dim=-1)  # cached: never modified in place
+
+
+def _rotate_stacked(f_bev: Tensor, mask: Tensor | None, n_theta: int) -> Tensor:
+    """Rotations of [f_bev * mask, mask] as one tensor (n_theta, B, c + 1, l_B, l_B)."""
+    if f_bev.dim() != 4 or f_bev.shape[-1] != f_bev.shape[-2]:
+        raise ValueError(f"f_bev must be (B, c, l_B, l_B), got {tuple(f_bev.shape)}")
+    if n_theta < 1:
+        raise ValueError(f"n_theta = {n_theta} must be at least 1")
+    b, c, l, _ = f_bev.shape
+    if mask is None:
+        mask = f_bev.new_ones(b, 1, l, l)
+    if mask.shape != (b, 1, l, l):
+        raise ValueError(f"mask must be {(b, 1, l, l)} for f_bev {tuple(f_bev.shape)}, got {tuple(mask.shape)}")
+    stacked = torch.cat([f_bev * mask.to(f_bev.dtype), mask.to(f_bev.dtype)], dim=1)
+    if l == 1:
+        return stacked[None].expand(n_theta, b, c + 1, 1, 1)
+    # Sampled in float64 (small maps): grid_sample's coordinate unnormalisation then rounds far below
+    # float32 resolution, so quarter turns reproduce torch.rot90 exactly in float32.
+    grid = _rotation_grid(l, n_theta, torch.float64, f_bev.device)
+    # Batch the rotations on grid_sample's N axis and the maps on its channel axis (no copies of the input).
+    inp = stacked.to(torch.float64).reshape(1, b * (c + 1), l, l).expand(n_theta, -1, -1, -1)
+    out = F.grid_sample(inp, grid, mode="bilinear", padding_mode="zeros", align_corners=True)
+    return out.to(f_bev.dtype).reshape(n_theta, b, c + 1, l, l)
+
+
+def rotate_templates(f_bev: Tensor, mask: Tensor | None, n_theta: int) -> tuple[Tensor, Tensor]:
+    """Masked BEV templates rotated by every slice heading.
+
+    f_bev (B, c, l_B, l_B), mask (B, 1, l_B, l_B) or None (all valid) ->
+    templates (B, n_theta, c, l_B, l_B) = rotation of f_bev * mask, masks (B, n_theta, 1, l_B, l_B).
+    Slice i is rotated clockwise as displayed by i * 360 / n_theta degrees about ((l_B - 1) / 2, (l_B - 1) / 2),
+    bilinearly, with zeros outside the map.
+    """
+    out = _rotate_stacked(f_bev, mask, n_theta).transpose(0, 1)
+    c = f_bev.shape[1]
+    return out[:, :, :c], out[:, :, c:]
+
+
+@dataclass
+class AerialSpectra:
+    """Aerial maps prepared for matching.
+
+    data: FFT mode complex (..., n_freq, c) = real 2-D FFT of the cropped, zero-padded aerial map, frequencies
+    in (ky, kx) order; inner-product mode (n_t == 1) real (..., c * l_B * l_B) = the flattened centre window.
+    Leading dims are free: (A,) for a database, (Q, K) for each query's candidates (`spectra[idx]`).
+    """
+
+    data: Tensor
+    geometry: MatchGeometry
+    channels: int
+
+    @property
+    def batch_shape(self) -> torch.Size:
+        return self.data.shape[:-1] if self.geometry.inner else self.data.shape[:-2]
+
+    def __len__(self) -> int:
+        return self.batch_shape[0]
+
+    def __getitem__(self, index: Tensor | slice | int) -> "AerialSpectra":
+        """Select aerials along the leading dim (an index tensor (Q, K) gathers each query's candidates)."""
+        if len(self.batch_shape) < 1:
+            raise IndexError("AerialSpectra without batch dims cannot be indexed")
+        return AerialSpectra(self.data[index], self.geometry, self.channels)
+
+    def to(self, *args: object, **kwargs: object) -> "AerialSpectra":
+        return AerialSpectra(self.data.to(*args, **kwargs), self.geometry, self.channels)
+
+
+@dataclass
+class TemplateSpectra:
+    """BEV templates of Q queries prepared for matching.
+
+    data: FFT mode complex (Q, n_freq, c, n_theta) = conjugated real 2-D FFT of each rotated masked template;
+    inner-product mode real (Q, c * l_B * l_B, n_theta) = the flattened rotated masked templates.
+    """
+
+    data: Tensor
+    geometry: MatchGeometry
+    channels: int
+    n_theta: int
+
+    def __len__(self) -> int:
+        return self.data.shape[0]
+
+
+def aerial_spectrum(f_aerial: Tensor, l_B: int, n_t: int, method: str = "auto") -> AerialSpectra:
+    """Prepare aerial maps f_aerial (..., c, l_A, l_A) for matching BEV templates of side l_B at n_t x n_t offsets."""
+    if f_aerial.dim() < 3 or f_aerial.shape[-1] != f_aerial.shape[-2]:
+        raise ValueError(f"f_aerial must be (..., c, l_A, l_A), got {tuple(f_aerial.shape)}")
+    g = match_geometry(f_aerial.shape[-1], l_B, n_t, method)
+    c = f_aerial.shape[-3]
+    with _full_precision(f_aerial.device):
+        x = f_aerial.to(_compute_dtype(f_aerial))
+        o = g.offset
+        x = x[..., o:o + g.span, o:o + g.span]  # all that the kept offsets touch
+        if g.inner:
+            return AerialSpectra(x.reshape(*x.shape[:-3], c * l_B * l_B), g, c)
+        n = g.fft_size
+        spec = torch.fft.rfft2(x, s=(n, n))  # (..., c, n, n//2+1), zero-padded beyond the span
+        spec = spec.movedim(-3, -1).reshape(*x.shape[:-3], g.n_freq, c)
+        return AerialSpectra(spec, g, c)
+
+
+def template_spectrum(f_bev: Tensor, mask: Tensor | None, n_theta: int, l_A: int, n_t: int,
+                      method: str = "auto") -> TemplateSpectra:
+    """Prepare BEV maps f_bev (Q, c, l_B, l_B) with mask (Q, 1, l_B, l_B) at n_theta rotations for aerials of side l_A."""
+    g = match_geometry(l_A, f_bev.shape[-1], n_t, method)
+    q, c = f_bev.shape[:2]
+    with _full_precision(f_bev.device):
+        dtype = _compute_dtype(f_bev)
+        rot = _rotate_stacked(f_bev.to(dtype), None if mask is None else mask.to(dtype), n_theta)[:, :, :c]
+        if g.inner:
+            flat = rot.permute(1, 2, 3, 4, 0).reshape(q, c * g.l_B * g.l_B, n_theta)
+            return TemplateSpectra(flat, g, c, n_theta)
+        n = g.fft_size
+        # ihfft2 without scaling is the conjugate of rfft2 for real input: conj(T) in one transform.
+        spec = torch.fft.ihfft2(rot.permute(1, 2, 0, 3, 4), s=(n, n), norm="forward")  # (Q, c, n_theta, n, nx)
+        spec = spec.reshape(q, c * n_theta, g.n_freq).transpose(1, 2).contiguous()
+        return TemplateSpectra(spec.reshape(q, g.n_freq, c, n_theta), g, c, n_theta)
+
+
+def _check_pair(aerial: AerialSpectra, template: TemplateSpectra) -> MatchGeometry:
+    if aerial.geometry != template.geometry:
+        raise ValueError(f"aerial spectra for {aerial.geometry} do not match template spectra for {template.geometry}")
+    if aerial.channels != template.channels:
+        raise ValueError(f"aerial maps have {aerial.channels} channels, BEV maps {template.channels}")
+    return aerial.geometry
+
+
+@functools.lru_cache(maxsize=32)
+def _inverse_matrices(n: int, n_t: int, dtype: torch.dtype, device: torch.device) -> tuple[Tensor, Tensor]:
+    """Partial inverse DFT matrices: rows E (n_t, n) and Hermitian-weighted columns G (n // 2 + 1, n_t).
+
+    For the half spectrum X (n, n // 2 + 1) of a real n x n map x, x[r, q] = Re (E X G)[r, q] for r, q < n_t:
+    the columns kx in 1 .. ceil(n / 2) - 1 stand for themselves and their mirror images (weight 2).
+    """
+    k = torch.arange(n, dtype=torch.float64)
+    kx = torch.arange(n // 2 + 1, dtype=torch.float64)
+    r = torch.arange(n_t, dtype=torch.float64)
+    e = torch.exp(2j * math.pi * r[:, None] * k[None, :] / n) / n
+    w = torch.full((n // 2 + 1,), 2.0, dtype=torch.float64)
+    w[0] = 1.0
+    if n % 2 == 0:
+        w[-1] = 1.0
+    gm = w[:, None] * torch.exp(2j * math.pi * kx[:, None] * r[None, :] / n) / n
+    return e.to(dtype=dtype, device=device), gm.to(dtype=dtype, device=device)
+
+
+def _inverse(prod: Tensor, g: MatchGeometry) -> Tensor:
+    """Product spectra (L, n_freq, M) -> valid scores (L, n_t rows, M, n_t columns), real.
+
+    Only the kept n_t x n_t window is synthesised, as two complex GEMMs (rows, then columns): at these
+    sizes that beats FFTs of the whole n x n map, whose strided layouts cost more than their flops.
+    """
+    n, nx = g.fft_size, g.fft_size // 2 + 1
+    lead, m = prod.shape[0], prod.shape[-1]
+    e, gm = _inverse_matrices(n, g.n_t, prod.dtype, prod.device)
+    rows = torch.matmul(e, prod.reshape(lead, n, nx * m)).reshape(lead, g.n_t, nx, m)
+    return torch.matmul(rows.transpose(-1, -2), gm).real  # (L, n_t, M, n_t)
+
+
+def correlate_pairwise(aerial: AerialSpectra, template: TemplateSpectra) -> Tensor:
+    """Every query against every aerial: aerial batch (A,), template (Q,) -> (Q, A, n_theta, n_t, n_t)."""
+    g = _check_pair(aerial, template)
+    if len(aerial.batch_shape) != 1:
+        raise ValueError(f"correlate_pairwise needs aerial spectra with one batch dim, got {tuple(aerial.batch_shape)}")
+    a, q, nth = aerial.batch_shape[0], len(template), template.n_theta
+    with _full_precision(aerial.data.device):
+        if g.inner:
+            w = template.data.permute(1, 0, 2).reshape(-1, q * nth)  # (D, Q n_theta)
+            s = (aerial.data @ w).reshape(a, q, nth).transpose(0, 1)
+            return s.reshape(q, a, nth, 1, 1)
+        # One complex GEMM per frequency over all aerials and all (query, rotation) columns.
+        w = template.data.permute(1, 2, 0, 3).reshape(g.n_freq, template.channels, q * nth)
+        prod = torch.matmul(aerial.data.transpose(0, 1), w)  # (n_freq, A, Q n_theta)
+        out = _inverse(prod.reshape(1, g.n_freq, a * q * nth), g)
+        out = out.reshape(g.n_t, a, q, nth, g.n_t)
+        return out.permute(2, 1, 3, 0, 4).contiguous()
+
+
+def correlate_candidates(aerial: AerialSpectra, template: TemplateSpectra) -> Tensor:
+    """Each query against its own candidates: aerial batch (Q, K), template (Q,) -> (Q, K, n_theta, n_t, n_t)."""
+    g = _check_pair(aerial, template)
+    q, nth = len(template), template.n_theta
+    if len(aerial.batch_shape) != 2 or aerial.batch_shape[0] != q:
+        raise ValueError(f"correlate_candidates needs aerial spectra of batch shape ({q}, K), "
+                         f"got {tuple(aerial.batch_shape)}")
+    k = aerial.batch_shape[1]
+    with _full_precision(aerial.data.device):
+        if g.inner:
+            return torch.matmul(aerial.data, template.data).reshape(q, k, nth, 1, 1)
+        prod = torch.matmul(aerial.data.transpose(1, 2), template.data)  # (Q, n_freq, K, n_theta)
+        out = _inverse(prod.reshape(q, g.n_freq, k * nth), g).reshape(q, g.n_t, k, nth, g.n_t)
+        return out.permute(0, 2, 3, 1, 4).contiguous()
+
+
+def score_volume(f_aerial: Tensor, f_bev: Tensor, mask: Tensor | None, n_theta: int, n_t: int,
+                 method: str = "auto") -> Tensor:
+    """Score volume of matching pairs: f_aerial (B, c, l_A, l_A), f_bev (B, c, l_B, l_B), mask (B, 1, l_B, l_B)
+    -> (B, n_theta, n_t, n_t) raw inner products (no temperature, no normalisation)."""
+    if f_aerial.shape[0] != f_bev.shape[0]:
+        raise ValueError(f"batch sizes differ: f_aerial {tuple(f_aerial.shape)}, f_bev {tuple(f_bev.shape)}")
+    return score_volume_candidates(f_aerial[:, None], f_bev, mask, n_theta, n_t, method)[:, 0]
+
+
+def score_volume_pairwise(f_aerial: Tensor, f_bev: Tensor, mask: Tensor | None, n_theta: int, n_t: int,
+                          method: str = "auto") -> Tensor:
+    """All pairs: f_aerial (A, c, l_A, l_A), f_bev (Q, c, l_B, l_B), mask (Q, 1, l_B, l_B) -> (Q, A, n_theta, n_t, n_t)."""
+    a = aerial_spectrum(f_aerial, f_bev.shape[-1], n_t, method)
+    t = template_spectrum(f_bev, mask, n_theta, f_aerial.shape[-1], n_t, method)
+    return correlate_pairwise(a, t)
+
+
+def score_volume_candidates(f_aerial_cand: Tensor, f_bev: Tensor, mask: Tensor | None,
+                            n_theta: int, n_t: int, method: str = "auto") -> Tensor:
+    """Each query's candidates: f_aerial_cand (Q, K, c, l_A, l_A), f_bev (Q, c, l_B, l_B) -> (Q, K, n_theta, n_t, n_t)."""
+    if f_aerial_cand.dim() != 5 or f_aerial_cand.shape[0] != f_bev.shape[0]:
+        raise ValueError(f"f_aerial_cand must be (Q, K, c, l_A, l_A) with Q = {f_bev.shape[0]}, "
+                         f"got {tuple(f_aerial_cand.shape)}")
+    a = aerial_spectrum(f_aerial_cand, f_bev.shape[-1], n_t, method)
+    t = template_spectrum(f_bev, mask, n_theta, f_aerial_cand.shape[-1], n_t, method)
+    return correlate_candidates(a, t)
