@@ -20,7 +20,7 @@ from cbev.eval.metrics import angle_errors, hit_rate, one_percent_k, recall_at_k
 from cbev.eval.retrieval import retrieve
 from cbev.models.matching import score_volume, score_volume_candidates
 from cbev.models.pose import expected_pose
-from cbev.report.results import result_frame
+from cbev.report.results import data_source, result_frame
 from cbev.train.trainer import build_model, embed, resolve_device
 
 RECALL_KS = (1, 5, 10)
@@ -113,8 +113,9 @@ def evaluate(config: dict, prepared: str | Path, setting: Setting, stage1: str |
         semi = [" ".join(str(ref_local[int(s)]) for s in str(item).split() if ref_local[int(s)] >= 0)
                 for item in data.queries["semi"].to_numpy()[rows]]
         add("baseline", "hit_rate", hit_rate(cand[:, 0], positives, semi))
+    source = data_source(config, *{d for d in setting.dataset.split("->")})
     if stage2 is None:
-        return _finish(out, config)
+        return _finish(out, config, source)
 
     model2 = load_model(stage2, device)
     f_aerial, _ = bev_maps(model2, data, setting.aerial_stage2, refs, device, desc="F_A")
@@ -147,7 +148,7 @@ def evaluate(config: dict, prepared: str | Path, setting: Setting, stage1: str |
         _pose_rows(model2, data, rows, refs, positives, headings, f_aerial, f_bev, mask, add, chunk)
     if not setting.variant:
         _name_default_variants(out, config)
-    return _finish(out, config)
+    return _finish(out, config, source)
 
 
 def _name_default_variants(out: list[dict], config: dict) -> None:
@@ -195,7 +196,8 @@ def _pose_rows(model, data, rows, refs, positives, headings, f_aerial, f_bev, ma
         add("cbev", "median_deg", np.median(e))
 
 
-def _finish(rows: list[dict], config: dict) -> pd.DataFrame:
+def _finish(rows: list[dict], config: dict, source: str) -> pd.DataFrame:
     return result_frame(rows, r1p_convention=config["protocol"]["r1p_convention"],
                         labels=config["datasets"]["vigor"]["labels"], seed=config["seed"],
-                        config_hash=config_hash({k: config[k] for k in ("model", "train", "prepare", "eval")}))
+                        config_hash=config_hash({k: config[k] for k in ("model", "train", "prepare", "eval")}),
+                        data_source=source, flavour=config["flavour"])

@@ -8,7 +8,12 @@ import pandas as pd
 from cbev.errors import DataError
 
 RESULT_COLUMNS = ["dataset", "split", "orientation", "method", "variant", "metric", "value",
-                  "r1p_convention", "labels", "seed", "config_hash"]
+                  "r1p_convention", "labels", "seed", "config_hash", "data_source", "flavour"]
+
+
+def data_source(config: dict, *datasets: str) -> str:
+    """'synthetic' when any of the datasets is the generated stand-in (root null), else 'real'."""
+    return "synthetic" if any(config["datasets"][d]["root"] is None for d in datasets) else "real"
 
 
 def result_frame(rows: list[dict], **protocol) -> pd.DataFrame:

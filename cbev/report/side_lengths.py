@@ -6,7 +6,7 @@ from pathlib import Path
 import pandas as pd
 
 from cbev.config import config_hash
-from cbev.report.results import result_frame
+from cbev.report.results import data_source, result_frame
 
 # (dataset label, training source (dataset, benchmark), testing source (dataset, benchmark))
 SPLITS = [
@@ -32,5 +32,8 @@ def side_length_rows(prepared: dict[str, Path], config: dict) -> pd.DataFrame:
             for stat, value in (("min", sides.min()), ("max", sides.max())):
                 rows.append({"dataset": dataset, "split": split, "orientation": "", "method": "data",
                              "variant": "", "metric": f"{stat}_side_{part}_m", "value": round(float(value), 4)})
-    return result_frame(rows, r1p_convention="", labels=config["datasets"]["vigor"]["labels"],
-                        seed=config["seed"], config_hash=config_hash(config["datasets"]))
+    frame = result_frame(rows, r1p_convention="", labels=config["datasets"]["vigor"]["labels"],
+                         seed=config["seed"], config_hash=config_hash(config["datasets"]),
+                         flavour=config["flavour"])
+    frame["data_source"] = [data_source(config, *{d.split("->")[0], d.split("->")[-1]}) for d in frame["dataset"]]
+    return frame

@@ -37,6 +37,25 @@ _TEX = {"\\": r"\textbackslash{}", "%": r"\%", "&": r"\&", "_": r"\_", "#": r"\#
 Key = tuple[str, ...]
 
 
+def _synthetic(ours: pd.DataFrame | None) -> bool:
+    return ours is not None and "data_source" in ours and (ours["data_source"] == "synthetic").any()
+
+
+def _ours_suffix(ours: pd.DataFrame | None) -> str:
+    """Our rows say what they were measured on: never let a synthetic number pass for a real one."""
+    return " (ours, synthetic data)" if _synthetic(ours) else OURS_SUFFIX
+
+
+def _legend(ours: pd.DataFrame | None) -> str:
+    if not _synthetic(ours):
+        return LEGEND
+    flavours = sorted(set(ours["flavour"])) if "flavour" in ours else []
+    return (LEGEND.replace("(ours, measured)", "(ours, synthetic data)") +
+            " Our rows were measured on the embedded synthetic world"
+            + (f" (config flavour {', '.join(flavours)})" if flavours else "")
+            + ", not on the real datasets: compare their trends with the paper's, not their values.")
+
+
 @dataclass
 class _Line:
     """One body row of a rendered table: a group header (values None) or a data row."""
@@ -97,7 +116,7 @@ def _layout(spec: TableSpec, ours: pd.DataFrame | None, published: pd.DataFrame)
             elif row.own:
                 lines.append(_Line(row.label + PAPER_SUFFIX, paper, gi, row.block, indent))
                 measured = [_ours_value(found, k, row.accepted_variants) for k in keys]
-                lines.append(_Line(row.label + OURS_SUFFIX, measured, gi, row.block, indent))
+                lines.append(_Line(row.label + _ours_suffix(ours), measured, gi, row.block, indent))
             else:
                 lines.append(_Line(row.label + PUBLISHED_SUFFIX, paper, gi, row.block, indent))
     return lines
@@ -142,7 +161,7 @@ def _md(text: str) -> str:
 def _caption(spec: TableSpec, ours: pd.DataFrame | None) -> str:
     text = f"**Table {spec.number}.** {spec.title}"
     if ours is not None:
-        text += f"\n\n{LEGEND}"
+        text += f"\n\n{_legend(ours)}"
     return text
 
 
@@ -189,7 +208,7 @@ def _latex(spec: TableSpec, lines: list[_Line], bold: list[list[bool]], ours) ->
     n = len(spec.columns)
     out = [f"% Table {spec.number}: {spec.title}"]
     if ours is not None:
-        out.append(f"% {LEGEND}")
+        out.append(f"% {_legend(ours)}")
     out += [rf"\begin{{tabular}}{{l{'c' * n}}}", r"\toprule", *_latex_header(spec), r"\midrule"]
     previous: _Line | None = None
     for line, marks in zip(lines, bold):

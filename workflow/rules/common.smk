@@ -1,5 +1,6 @@
 # Config validation and the helpers the rule files share.
 import json
+import shlex
 
 from snakemake.utils import validate
 
@@ -80,7 +81,7 @@ def stage2_model(wildcards):
 def variant_config_json(variant, stage):
     """The sections training and evaluation read, with the variant's overlay applied."""
     merged = deep_merge(config, variant_overlay(config, variant, stage))
-    keys = ("seed", "device", "datasets", "protocol", "model", "train", "eval")
+    keys = ("flavour", "seed", "device", "datasets", "protocol", "model", "train", "eval", "prepare")
     return json.dumps({k: merged[k] for k in keys}, sort_keys=True, separators=(",", ":"))
 
 
@@ -88,7 +89,7 @@ def result_labels(train, test):
     """Dataset and split labels of the result rows ('cvusa->cvact' for cross-dataset jobs)."""
     tr, te = split_setting(train), split_setting(test)
     dataset = te[0] if tr[0] == te[0] else f"{tr[0]}->{te[0]}"
-    return f"--label-dataset {dataset} --label-split {te[1]}"
+    return f"--label-dataset {shlex.quote(dataset)} --label-split {te[1]}"
 
 
 def eval_csv(job):

@@ -8,7 +8,7 @@ rule side_lengths:
         "results/data/table5.csv",
     params:
         prepared=" ".join(f"{d}={PREPARED}/{d}" for d in DATASETS),
-        cfg=cfg_json("seed", "datasets"),
+        cfg=cfg_json("flavour", "seed", "datasets"),
     log:
         "logs/side_lengths.log",
     conda:

@@ -35,7 +35,7 @@ def split_counts(total: int, parts: int) -> list[int]:
 
 def build_place(name: str, style: Style, lat: float, lon: float, count: int, zoom: int, native_px: int,
                 seed: int, dataset: str, place: int, south: bool) -> tuple[City, list[Camera]]:
-    """Generate a place big enough for `count` cameras, their aerial tiles and their rays; pick the cameras."""
+    """Generate a place big enough for `count` cameras, their tiles and their rays; pick the cameras."""
     inner_m = float(np.clip(np.sqrt(count) * AREA_PER_CAMERA_M, 60.0, 1200.0))
     tile_half_m = native_px * float(geo.metres_per_pixel(lat, zoom)) / 2
     margin_m = max(tile_half_m, MAX_RANGE_M) + 4.0
@@ -56,7 +56,8 @@ def build_place(name: str, style: Style, lat: float, lon: float, count: int, zoo
     rows = rr[pick] + m + rng.uniform(0.15, 0.85, pick.size)
     cols = cc[pick] + m + rng.uniform(0.15, 0.85, pick.size)
     lat_c, lon_c = frame.latlon(rows, cols)
-    return city, [Camera(float(r), float(c), float(a), float(o)) for r, c, a, o in zip(rows, cols, lat_c, lon_c)]
+    cams = [Camera(float(r), float(c), float(a), float(o)) for r, c, a, o in zip(rows, cols, lat_c, lon_c)]
+    return city, cams
 
 
 def centred_tile(city: City, cam: Camera, native_px: int, aerial_px: int) -> Image.Image:

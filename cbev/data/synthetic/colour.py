@@ -56,14 +56,14 @@ def apply_colour(image: np.ndarray, colour: ViewColour, rng: np.random.Generator
     """Map a float image (..., 3) in [0, 1+] through the response to uint8."""
     x = image.astype(np.float32) * (np.asarray(colour.gains, np.float32) * np.float32(colour.exposure))
     if colour.saturation != 1.0:
-        luma = x @ np.array([0.299, 0.587, 0.114], np.float32)
+        luma = x[..., 0] * np.float32(0.299) + x[..., 1] * np.float32(0.587) + x[..., 2] * np.float32(0.114)
         x -= luma[..., None]
         x *= np.float32(colour.saturation)
         x += luma[..., None]
     x += np.asarray(colour.lift, np.float32)
     np.clip(x, 0.0, 1.0, out=x)
     # The gamma curve as a lookup table: a power per pixel costs more than the rest together.
-    lut = (np.linspace(0.0, 1.0, _LUT_SIZE, dtype=np.float64) ** (1.0 / colour.gamma) * 255.0).astype(np.float32)
+    lut = (np.linspace(0.0, 1.0, _LUT_SIZE) ** (1.0 / colour.gamma) * 255.0).astype(np.float32)
     x *= np.float32(_LUT_SIZE - 1)
     y = lut[(x + np.float32(0.5)).astype(np.int32)]
     if colour.noise > 0 and rng is not None:

@@ -51,11 +51,12 @@ def cvact_suburb(place: int, count: int, seed: int) -> tuple[City, list[Camera]]
 
 
 def write_cvact(out_dir: str | Path, cfg: dict, seed: int) -> Path:
-    """Write the CVACT-like dataset into out_dir/cvact; `cfg` is the `synthetic` section or its `cvact` part."""
+    """Write the CVACT-like dataset into out_dir/cvact (`cfg`: the `synthetic` section or its part)."""
     cfg = cfg.get("cvact", cfg)
     h, w = cfg["pano_size"]
     if w != 2 * h:
-        raise ConfigError("CVACT panoramas are full 2:1 equirectangular images", key="synthetic.cvact.pano_size")
+        raise ConfigError("CVACT panoramas are full 2:1 equirectangular images",
+                          key="synthetic.cvact.pano_size")
     counts = {"train": cfg["n_train"], "val": cfg["n_val"], "test": cfg["n_test"]}
     total = sum(counts.values())
     spec = PanoramaSpec.full(h, w)

@@ -47,7 +47,7 @@ def cvusa_town(place: int, count: int, seed: int) -> tuple[City, list[Camera]]:
 
 
 def write_cvusa(out_dir: str | Path, cfg: dict, seed: int) -> Path:
-    """Write the CVUSA-like dataset into out_dir/cvusa; `cfg` is the `synthetic` section or its `cvusa` part."""
+    """Write the CVUSA-like dataset into out_dir/cvusa (`cfg`: the `synthetic` section or its part)."""
     cfg = cfg.get("cvusa", cfg)
     n_train, n_test = cfg["n_train"], cfg["n_test"]
     total = n_train + n_test

@@ -92,7 +92,7 @@ def _interp_matrix(x: np.ndarray, n: int) -> np.ndarray:
 
 def _sky(spec: PanoramaSpec, sky: SkyLook, rng: np.random.Generator) -> np.ndarray:
     """(W, H, 3) sky colours: horizon-to-zenith gradient and soft clouds (a coarse noise grid
-    over azimuth x elevation, interpolated bilinearly as two small matrix products)."""
+    over azimuth x elevation, interpolated bilinearly by two small weight matrices)."""
     el_deg = spec.elevations_deg()
     el = np.radians(np.clip(el_deg, 0, 90))
     f = np.sqrt(np.sin(el))[None, :, None]
@@ -105,7 +105,8 @@ def _sky(spec: PanoramaSpec, sky: SkyLook, rng: np.random.Generator) -> np.ndarr
     coarse[-1] = coarse[0]  # wraps around in azimuth
     a = _interp_matrix((np.arange(spec.width) + 0.5) / spec.width * n_az, n_az + 1)
     e = _interp_matrix(np.clip(el_deg, 0, 90) / 90.0 * (n_el - 1), n_el)
-    field = a @ coarse @ e.T
+    # einsum's own loops, not BLAS: the same bytes whatever the thread count.
+    field = np.einsum("we,he->wh", np.einsum("wa,ae->we", a, coarse, optimize=False), e, optimize=False)
     cloud = np.clip((field - (1.0 - 2.0 * sky.cloud_cover)) * 0.7, 0, 0.85)
     cloud *= np.clip(el_deg / 4.0, 0, 1)[None, :].astype(np.float32)
     return base + cloud[..., None] * (np.float32(0.93) - base)
@@ -184,7 +185,8 @@ def render(world: World, cam_row: float, cam_col: float, spec: PanoramaSpec, sky
     sflat = flat[wk_s]
     z = np.maximum(f32(cam_h) + r_s * t_s, f32(0))
     kind = world.kind.reshape(-1)[sflat]
-    rgb = world.side_rgb.reshape(-1, 3)[sflat] * (f32(0.82) * (f32(0.8) + f32(0.2) * np.minimum(z / f32(3), f32(1))))[:, None]
+    dim = f32(0.82) * (f32(0.8) + f32(0.2) * np.minimum(z / f32(3), f32(1)))  # darker toward the street
+    rgb = world.side_rgb.reshape(-1, 3)[sflat] * dim[:, None]
     lot = world.lot.reshape(-1)[sflat]
     b = np.flatnonzero((kind == BUILDING) & (lot >= 0))
     if b.size:
@@ -194,7 +196,8 @@ def render(world: World, cam_row: float, cam_col: float, spec: PanoramaSpec, sky
         floor_m = f32(world.floor_m)
         zf = np.mod(zb, floor_m) / floor_m
         along = np.mod(wall, spacing) / spacing
-        upper = ((zb > np.where(world.win_shop[lb], floor_m, 0.0)) & (zf > 0.3) & (zf < 0.78) & (along > 0.2) & (along < 0.75)
+        first = np.where(world.win_shop[lb], floor_m, f32(0))        # shops take the ground floor
+        upper = ((zb > first) & (zf > 0.3) & (zf < 0.78) & (along > 0.2) & (along < 0.75)
                  & (zb < hh_s[b] - 0.6))
         shop = (world.win_shop[lb] & (zb > 0.4) & (zb < 0.8 * floor_m)
                 & (np.mod(wall, 2 * spacing) / (2 * spacing) > 0.12))
@@ -235,7 +238,8 @@ def render(world: World, cam_row: float, cam_col: float, spec: PanoramaSpec, sky
             zc = f32(cam_h) + rk[kc] * t_pix[p_can]
             cbot, ctop = world.canopy_bot.reshape(-1)[cflat], world.canopy_top.reshape(-1)[cflat]
             frac = np.clip((zc - cbot) / np.maximum(ctop - cbot, f32(1e-3)), 0, 1)
-            leaf = (f32(0.45) + f32(0.5) * frac) * (f32(1) + f32(0.15) * rng.standard_normal(p_can.size, dtype=f32))
+            leaf = f32(0.45) + f32(0.5) * frac                            # darker underside
+            leaf *= f32(1) + f32(0.15) * rng.standard_normal(p_can.size, dtype=f32)
             colour[p_can] = world.canopy_rgb.reshape(-1, 3)[cflat] * leaf[:, None]
             what[p_can] = CANOPY
             depth[p_can] = rk[kc]
@@ -251,4 +255,5 @@ def render(world: World, cam_row: float, cam_col: float, spec: PanoramaSpec, sky
     haze = (f32(1) - np.exp(-depth[near] / f32(sky.haze_m)))[:, None]
     colour[near] = colour[near] * (f32(1) - haze) + horizon * haze
     return (np.ascontiguousarray(colour.reshape(w_px, h_px, 3).transpose(1, 0, 2)),
-            np.ascontiguousarray(what.reshape(w_px, h_px).T), np.ascontiguousarray(depth.reshape(w_px, h_px).T))
+            np.ascontiguousarray(what.reshape(w_px, h_px).T),
+            np.ascontiguousarray(depth.reshape(w_px, h_px).T))

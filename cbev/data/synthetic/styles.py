@@ -172,7 +172,8 @@ def suburb_style(rng: np.random.Generator, name: str, grass_rgb: RGB | None = No
     base = _SUBURB
     style = replace(
         base, name=name,
-        block_u_m=_jitter_range(rng, base.block_u_m, 0.25), block_v_m=_jitter_range(rng, base.block_v_m, 0.25),
+        block_u_m=_jitter_range(rng, base.block_u_m, 0.25),
+        block_v_m=_jitter_range(rng, base.block_v_m, 0.25),
         road_m=_jitter_range(rng, base.road_m, 0.15), grid_angle_deg=float(rng.uniform(-45.0, 45.0)),
         lot_m=_jitter_range(rng, base.lot_m, 0.2),
         height_median_m=float(base.height_median_m * rng.uniform(0.9, 1.25)),

@@ -26,7 +26,8 @@ import numpy as np
 from cbev import geo
 from cbev.data.synthetic import files
 from cbev.data.synthetic.aerial import crop_tile
-from cbev.data.synthetic.city import IDS, PANO, PLACE, SPLIT, City, build_city, camera_cells, rng_for, street_view
+from cbev.data.synthetic.city import (IDS, PANO, PLACE, SPLIT, City, build_city, camera_cells, rng_for,
+                                     street_view)
 from cbev.data.synthetic.georef import Frame, coord
 from cbev.data.synthetic.panorama import MAX_RANGE_M, PanoramaSpec
 from cbev.data.synthetic.styles import VIGOR_STYLES
@@ -47,7 +48,8 @@ ORIGINAL_M_PER_PX = 0.114  # the constant ground resolution of the original VIGO
 def _margin_cells(lat: float) -> int:
     """Cells of world beyond the tiles so that rays from any panorama stay in the world."""
     cell_m = PX_PER_CELL * float(geo.metres_per_pixel(lat, ZOOM))
-    need = int(np.ceil(MAX_RANGE_M / cell_m)) - (STEP_CELLS + STEP_CELLS // 2)  # panoramas sit >= 1.5 steps in
+    # Panoramas stand at least 1.5 tile steps inside the tiled area.
+    need = int(np.ceil(MAX_RANGE_M / cell_m)) - (STEP_CELLS + STEP_CELLS // 2)
     return max(16, need)
 
 

@@ -111,7 +111,8 @@ def _road_lines(rng: np.random.Generator, extent: float, road_m: tuple[float, fl
             np.array(blocks, dtype=np.float32))
 
 
-def _locate(starts: np.ndarray, widths: np.ndarray, coord: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _locate(starts: np.ndarray, widths: np.ndarray,
+            coord: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(line index, offset from the road start, on-road mask) of each coordinate."""
     k = np.clip(np.searchsorted(starts, coord, side="right") - 1, 0, len(starts) - 1)
     local = coord - starts[k]
@@ -247,7 +248,8 @@ def generate_world(style: Style, n: int, cell_m: float, seed: int | tuple[int, .
     fine = (rng.standard_normal((n, n)) * 0.04).astype(np.float32)
     grass_tex = fbm(rng, n, cell_m, (20.0, 5.0), (0.18, 0.10))
     table = np.zeros((7, 3), dtype=np.float32)
-    table[[GROUND, ROAD, SIDEWALK, PAVED]] = [style.grass_rgb, style.road_rgb, style.sidewalk_rgb, style.paved_rgb]
+    table[[GROUND, ROAD, SIDEWALK, PAVED]] = [style.grass_rgb, style.road_rgb, style.sidewalk_rgb,
+                                              style.paved_rgb]
     grass = kind == GROUND
     shade = np.where(grass, 1 + grass_tex + fine, 1 + tex + fine).reshape(-1)
     top = table[kind.reshape(-1)] * shade[:, None]
@@ -269,10 +271,12 @@ def generate_world(style: Style, n: int, cell_m: float, seed: int | tuple[int, .
             cover = np.clip((0.12 + half_cell - np.abs(local - w / 2)) / cell_m, 0, 1)
             dashed = np.mod(along, 9.0) < 4.5
             mark = np.maximum(mark, np.where(only & (w >= 9.0) & dashed, cover, 0))
+    top += mark[..., None] * (np.asarray(style.marking_rgb, np.float32) - top)
+    zebra = np.zeros((n, n), dtype=bool)
     for only, local, other, other_len in ((only_u, loc_u, lv, blen_v), (only_v, loc_v, lu, blen_u)):
         near = ((other > 0.5) & (other < 3.5)) | ((other > other_len - 3.5) & (other < other_len - 0.5))
-        mark = np.maximum(mark, np.where(only & near & (np.mod(local, 1.2) < 0.6), 1.0, 0))
-    top += mark[..., None] * (np.asarray(style.marking_rgb, np.float32) - top)
+        zebra |= only & near & (np.mod(local, 1.2) < 0.6)
+    top[zebra] = np.float32(0.9) * (1 + tex[zebra, None] * np.float32(0.3))
 
     side = top.copy()
     side.reshape(-1, 3)[bcell] = facade_rgb[lid_b]
@@ -290,7 +294,8 @@ def generate_world(style: Style, n: int, cell_m: float, seed: int | tuple[int, .
     return replace(world, cars=_car_slots(world, style, rng, geom))
 
 
-def _uv_to_cells(u: np.ndarray, v: np.ndarray, th: float, n: int, cell_m: float) -> tuple[np.ndarray, np.ndarray]:
+def _uv_to_cells(u: np.ndarray, v: np.ndarray, th: float, n: int,
+                 cell_m: float) -> tuple[np.ndarray, np.ndarray]:
     """(row, col) continuous cell coordinates of grid coordinates (u, v)."""
     x = u * np.cos(th) + v * np.sin(th)
     y = u * np.sin(th) - v * np.cos(th)
@@ -310,7 +315,8 @@ def _street_points(rng: np.random.Generator, geom: dict, kerb_offset: float, spa
         cross = np.concatenate([starts + kerb_offset, starts + widths - kerb_offset])
         pos = np.arange(-e, e, spacing, dtype=np.float32)
         cc, pp = np.meshgrid(cross, pos, indexing="ij")
-        pp = pp + rng.uniform(-jitter, jitter, pp.shape).astype(np.float32) + np.float32(rng.uniform(0, spacing))
+        pp = pp + rng.uniform(-jitter, jitter, pp.shape).astype(np.float32)
+        pp += np.float32(rng.uniform(0, spacing))
         out_u.append((cc if is_u else pp).ravel())
         out_v.append((pp if is_u else cc).ravel())
         on_u_road.append(np.full(cc.size, is_u))
@@ -362,14 +368,15 @@ def _add_trees(world: World, style: Style, rng: np.random.Generator, geom: dict)
     dy = (cr + np.float32(0.5) - rows32[:, None]) * np.float32(cell)
     dx = (cc + np.float32(0.5) - cols32[:, None]) * np.float32(cell)
     d = np.hypot(dx, dy)
-    r_eff = radius[:, None] * (1 + np.float32(0.15) * np.sin(lobes[:, None] * np.arctan2(dy, dx) + phase[:, None]))
+    lobe = np.sin(lobes[:, None] * np.arctan2(dy, dx) + phase[:, None])     # irregular crowns
+    r_eff = radius[:, None] * (1 + np.float32(0.15) * lobe)
     inside = (d < r_eff) & (cr >= 0) & (cr < n) & (cc >= 0) & (cc < n)
     tree = np.broadcast_to(np.arange(t, dtype=np.int32)[:, None], d.shape)[inside]
     # An ellipsoid per tree; its rim keeps a quarter of the full thickness (no paper-thin slivers).
     shape = np.maximum(np.sqrt(np.clip(1 - (d[inside] / r_eff[inside]) ** 2, 0, 1)), 0.25)
     cells = cr[inside].astype(np.int64) * n + cc[inside]
     mid = (top_h + bot_h)[tree] / 2
-    ctop = (mid + (top_h[tree] - mid) * shape).astype(np.float32)  # the dtype of the raster it is compared with
+    ctop = (mid + (top_h[tree] - mid) * shape).astype(np.float32)  # the dtype of the raster compared with
     cbot = (mid - (mid - bot_h[tree]) * shape).astype(np.float32)
     # Per cell, the tallest canopy wins (its bottom and colour with it).
     canopy_top = world.canopy_top.copy().reshape(-1)
@@ -380,7 +387,8 @@ def _add_trees(world: World, style: Style, rng: np.random.Generator, geom: dict)
     canopy_bot[cells[win]] = cbot[win]
     leaf = 1 + 0.25 * shape[win] + 0.12 * rng.standard_normal(int(win.sum())).astype(np.float32)
     canopy_rgb[cells[win]] = np.clip(green[tree[win]] * leaf[:, None], 0, 1)
-    canopy_top, canopy_bot, canopy_rgb = canopy_top.reshape(n, n), canopy_bot.reshape(n, n), canopy_rgb.reshape(n, n, 3)
+    canopy_top, canopy_bot = canopy_top.reshape(n, n), canopy_bot.reshape(n, n)
+    canopy_rgb = canopy_rgb.reshape(n, n, 3)
 
     kind, height = world.kind.copy(), world.height.copy()
     side, top = world.side_rgb.copy(), world.top_rgb.copy()
