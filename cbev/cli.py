@@ -14,7 +14,7 @@ from typing import Callable
 
 from cbev.errors import CbevError
 
-COMMANDS: dict[str, Callable[[argparse.Namespace, dict], None]] = {}
+COMMANDS: dict[str, Callable[[argparse.Namespace, dict], int | None]] = {}  # returns the exit status
 
 
 def command(name: str):
@@ -96,6 +96,16 @@ def _sample_figure(args: argparse.Namespace, config: dict) -> None:
     write_sample_figure(Path(args.root), Path(args.out), n=args.n, seed=config["seed"])
 
 
+@command("figure")
+def _figure(args: argparse.Namespace, config: dict) -> None:
+    from cbev.report.figures import make_figure
+
+    png, pdf = make_figure(args.name, config, args.out, published=args.published, results=args.results,
+                           prepared=args.prepared, stage1=args.stage1, stage2=args.stage2,
+                           benchmark=args.benchmark, orientation=args.orientation, n=args.n)
+    print(f"figure {args.name}: wrote {png} and {pdf}")
+
+
 @command("train")
 def _train(args: argparse.Namespace, config: dict) -> None:
     from cbev.train.trainer import train
@@ -117,6 +127,36 @@ def _evaluate(args: argparse.Namespace, config: dict) -> None:
                     Path(args.stage2) if args.stage2 else None)
     write_csv(rows, args.out, float_format="%.4f")
     print(rows.to_string(index=False))
+
+
+@command("compare")
+def _compare(args: argparse.Namespace, config: dict) -> int:
+    from cbev.report import compare
+
+    if args.check:
+        # The verdict of a written report (the workflow's `compare` rule): exit 1 if anything fails.
+        report = compare.read_report(args.check)
+        print(f"{compare.summary_line(report)} (see {Path(args.check).with_suffix('.md')})", file=sys.stderr)
+        return 1 if compare.report_failed(report) else 0
+    for name in ("results", "out_md", "out_csv"):
+        if not getattr(args, name):
+            raise CbevError("required unless --check is given", key="--" + name.replace("_", "-"))
+    flavour = args.flavour or config["flavour"]
+    reference = args.expected or compare.default_reference(flavour)
+    result = compare.compare_results(compare.read_result_files(args.results), reference, config["compare"])
+    compare.write_report(result, args.out_md, args.out_csv)  # written whatever the verdict
+    print(result.summary(), file=sys.stderr if result.failed else sys.stdout)
+    return 1 if result.failed and not args.exit_zero else 0
+
+
+@command("update-expected")
+def _update_expected(args: argparse.Namespace, config: dict) -> None:
+    from cbev.report import compare
+
+    flavour = args.flavour or config["flavour"]
+    out = Path(args.out) if args.out else compare.default_reference(flavour)
+    rows = compare.write_expected(compare.read_result_files(args.results), flavour, out)
+    print(f"{out}: {len(rows)} expected rows of flavour {flavour}")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -170,6 +210,36 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--root", required=True, help="a VIGOR-format dataset root")
     p.add_argument("--out", required=True)
     p.add_argument("-n", type=int, default=4)
+    from cbev.report.figures import FIGURES
+
+    p = sub.add_parser("figure", parents=[common], help="draw one of the paper's figures as PNG and PDF")
+    p.add_argument("name", choices=FIGURES)
+    p.add_argument("--out", required=True, help="the PNG path (figures/<name>.png); the PDF goes beside it")
+    p.add_argument("--published", default=None, help="published numbers (summary_bars; default results/published.csv)")
+    p.add_argument("--results", nargs="*", default=[], help="our result CSVs (summary_bars); missing ones are skipped")
+    p.add_argument("--prepared", nargs="*", default=[], metavar="[NAME=]DIR",
+                   help="prepared folders: NAME=DIR per dataset (dataset_maps) or one VIGOR folder")
+    p.add_argument("--stage1", default=None, help="stage-1 model.pt (reranking_examples)")
+    p.add_argument("--stage2", default=None, help="stage-2 model.pt (reranking_examples, pose_maps, bev_illustration)")
+    p.add_argument("--benchmark", default="same", help="test benchmark of the model figures")
+    p.add_argument("--orientation", default="unknown", choices=["known", "unknown"])
+    p.add_argument("-n", type=int, default=None, help="queries shown (default: 4 reranking rows, 6 pose maps)")
+    p = sub.add_parser("compare", parents=[common],
+                       help="our results against the expected or the paper's numbers (exit 1 unless all PASS)")
+    p.add_argument("--results", nargs="+", default=[], help="result CSVs (results/data/table*.csv)")
+    p.add_argument("--expected", default=None, help="reference CSV (default: results/published.csv for "
+                   "flavour paper, else tests/expected/<flavour>.csv)")
+    p.add_argument("--flavour", default=None, help="picks the default --expected (default: the config's flavour)")
+    p.add_argument("--out-md", default=None, help="the report (summary line, then non-PASS rows first)")
+    p.add_argument("--out-csv", default=None, help="the same rows as CSV, with the cells' key fields")
+    p.add_argument("--exit-zero", action="store_true", help="exit 0 when the comparison fails (errors still 2)")
+    p.add_argument("--check", default=None, metavar="REPORT_CSV",
+                   help="only read a written compare.csv: exit 1 if anything in it fails")
+    p = sub.add_parser("update-expected", parents=[common],
+                       help="rewrite tests/expected/<flavour>.csv from the current results")
+    p.add_argument("--results", nargs="+", required=True)
+    p.add_argument("--flavour", default=None, help="default: the config's flavour")
+    p.add_argument("--out", default=None, help="default: tests/expected/<flavour>.csv")
     return parser
 
 
@@ -181,11 +251,11 @@ def main(argv: list[str] | None = None) -> int:
         overlay = json.loads(args.config_json) if args.config_json else None
         config = load_config(args.config, overrides=overlay, consistency=overlay is None)
         _set_threads(args.threads)
-        COMMANDS[args.command](args, config)
+        status = COMMANDS[args.command](args, config)
     except CbevError as exc:
         print(f"cbev {args.command}: error: {exc}", file=sys.stderr)
         return 2
-    return 0
+    return status or 0
 
 
 if __name__ == "__main__":

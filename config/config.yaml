@@ -60,3 +60,10 @@ eval:
   ks: [10, 100, 1000]     # Table 3's ablation (capped at the number of references)
   prior_temperature: 0.01 # stage-1 log prior = log_softmax(similarity / prior_temperature)
   rerank_chunk: 8         # queries per reranking batch
+
+compare:
+  # Tolerances of `snakemake compare` (cbev/report/compare.py): |ours - reference| within them is PASS.
+  # Against the paper's numbers (flavour paper, real data), per kind of metric:
+  paper: {recall: 1.0, position_m: 0.3, orientation_deg: 0.5, side_m: 0.5}   # points, m, deg, m
+  # Against tests/expected/<flavour>.csv, absolute, every metric (runs are deterministic on CPU):
+  expected: 1.0e-6

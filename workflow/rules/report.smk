@@ -127,3 +127,67 @@ rule tables:
     input:
         expand("tables/table{n}.{ext}", n=range(1, 8), ext=["md", "tex"]),
         rules.figures.input,
+
+
+# What `compare` checks against: the paper's numbers for real data, else the committed expected
+# numbers of this flavour (a missing file is an error; `snakemake update_expected` writes it).
+COMPARE_REFERENCE = ("results/published.csv" if config["flavour"] == "paper"
+                     else f"tests/expected/{config['flavour']}.csv")
+RESULT_TABLES = expand("results/data/table{n}.csv", n=range(1, 8))
+
+
+# `snakemake compare` = compare_report + compare. Snakemake deletes the outputs of a failed job,
+# so the report is made by a job that succeeds whatever the verdict (--exit-zero; errors in the
+# input still fail it), and the verdict is a second job without outputs (it runs whenever asked)
+# that fails the run on any non-PASS cell: tables/compare.md and tables/compare.csv stay to read,
+# and the summary is printed (and kept in logs/compare.log).
+rule compare_report:
+    input:
+        results=RESULT_TABLES,
+        reference=COMPARE_REFERENCE,
+    output:
+        md=report("tables/compare.md", category="Comparison"),
+        csv="tables/compare.csv",
+    params:
+        flavour=lambda wc: config["flavour"],
+        cfg=cfg_json("flavour", "compare"),
+    localrule: True
+    log:
+        "logs/compare_report.log",
+    conda:
+        ENV
+    shell:
+        "python -m cbev compare --results {input.results} --expected {input.reference} "
+        "--flavour {params.flavour} --out-md {output.md} --out-csv {output.csv} --exit-zero "
+        "--config-json {params.cfg:q} > {log} 2>&1"
+
+
+rule compare:
+    input:
+        rules.compare_report.output.csv,
+    localrule: True
+    log:
+        "logs/compare.log",
+    conda:
+        ENV
+    shell:
+        "python -m cbev compare --check {input} 2>&1 | tee {log}"
+
+
+# `snakemake update_expected`: accept the current numbers as this flavour's expected ones (review
+# `git diff tests/expected` before committing). The file is deliberately no declared output: as
+# one, Snakemake would rewrite it whenever results change, and compare could never fail.
+rule update_expected:
+    input:
+        RESULT_TABLES,
+    params:
+        flavour=lambda wc: config["flavour"],
+        out=lambda wc: COMPARE_REFERENCE,
+    localrule: True
+    log:
+        "logs/update_expected.log",
+    conda:
+        ENV
+    shell:
+        "python -m cbev update-expected --results {input} --flavour {params.flavour} "
+        "--out {params.out} 2>&1 | tee {log}"

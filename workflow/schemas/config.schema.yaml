@@ -42,7 +42,8 @@ $defs:
       temperature: {type: number, exclusiveMinimum: 0}
       min_distance_m: {type: number, minimum: 0}
       checkpoint_every: {$ref: "#/$defs/posint"}
-required: [flavour, seed, device, data_dir, datasets, synthetic, prepare, protocol, model, train, eval]
+required: [flavour, seed, device, data_dir, datasets, synthetic, prepare, protocol, model, train, eval,
+           compare]
 properties:
   flavour: {type: string, enum: [synthetic, smoke, paper, synthetic_seeds]}
   seed: {type: integer, minimum: 0}
@@ -174,3 +175,22 @@ properties:
       ks: {type: array, items: {$ref: "#/$defs/posint"}, minItems: 1}
       prior_temperature: {type: number, exclusiveMinimum: 0}
       rerank_chunk: {$ref: "#/$defs/posint"}
+  compare:
+    type: object
+    additionalProperties: false
+    required: [paper, expected]
+    properties:
+      paper:
+        type: object
+        additionalProperties: false
+        required: [recall, position_m, orientation_deg, side_m]
+        description: tolerances against the paper's numbers, per kind of metric
+        properties:
+          recall: {type: number, minimum: 0, description: "percentage points (R@k, R@1%, hit rate)"}
+          position_m: {type: number, minimum: 0, description: "metres (mean / median translation error)"}
+          orientation_deg: {type: number, minimum: 0, description: "degrees (mean / median orientation error)"}
+          side_m: {type: number, minimum: 0, description: "metres (Table 5 aerial side lengths)"}
+      expected:
+        type: number
+        minimum: 0
+        description: absolute tolerance against tests/expected/<flavour>.csv

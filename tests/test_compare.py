@@ -1,0 +1,269 @@
+"""The comparison with the expected and the paper's numbers: statuses, exit codes, report, workflow."""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from cbev.cli import main
+from cbev.io import write_csv
+from cbev.report.compare import (compare_expected, compare_paper, compare_results, read_report,
+                                 read_result_files, report_failed, summary_line)
+from cbev.report.published import load_published
+from cbev.report.results import RESULT_COLUMNS
+
+REPO = Path(__file__).resolve().parents[1]
+TOL = 1e-6                                        # compare.expected of config/config.yaml
+PAPER_TOL = {"recall": 1.0, "position_m": 0.3, "orientation_deg": 0.5, "side_m": 0.5}
+PROTOCOL = {"r1p_convention": "sample4geo", "labels": "corrected", "seed": 0,
+            "config_hash": "0123456789ab", "data_source": "synthetic", "flavour": "smoke"}
+# One metric of each direction: recall (higher better), metres and degrees (lower), side (neither).
+ROWS = [
+    ("vigor", "same", "known", "cbev", "", "r1", 50.0),
+    ("vigor", "cross", "known", "baseline", "", "r5", 12.5),
+    ("vigor", "same", "known", "cbev", "k10", "median_m", 3.25),
+    ("vigor", "same", "unknown", "cbev", "", "mean_deg", 7.5),
+    ("vigor", "same", "", "data", "", "min_side_train_m", 70.4),
+]
+
+
+def frame(rows=ROWS, **protocol) -> pd.DataFrame:
+    out = pd.DataFrame(rows, columns=["dataset", "split", "orientation", "method", "variant", "metric", "value"])
+    for key, value in {**PROTOCOL, **protocol}.items():
+        out[key] = value
+    return out[RESULT_COLUMNS]
+
+
+def write(path: Path, data: pd.DataFrame) -> Path:
+    write_csv(data, path)
+    return path
+
+
+def shifted(metric: str, delta: float) -> pd.DataFrame:
+    data = frame()
+    data.loc[data["metric"] == metric, "value"] += delta
+    return data
+
+
+def cli(*args: str, cwd: Path) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "cbev", *args], cwd=cwd, capture_output=True, text=True,
+                          env={**os.environ, "OMP_NUM_THREADS": "1"})
+
+
+def run_compare(tmp_path: Path, ours: pd.DataFrame, reference: Path, *extra: str) -> subprocess.CompletedProcess:
+    results = write(tmp_path / "ours.csv", ours)
+    return cli("compare", "--results", str(results), "--expected", str(reference),
+               "--out-md", str(tmp_path / "compare.md"), "--out-csv", str(tmp_path / "compare.csv"), *extra,
+               cwd=tmp_path)
+
+
+def statuses(path: Path) -> dict[str, str]:
+    report = read_report(path)
+    return dict(zip(report["key"], report["status"]))
+
+
+@pytest.fixture
+def expected(tmp_path: Path) -> Path:
+    return write(tmp_path / "expected.csv", frame())
+
+
+# --- exit codes and the written report, through the command line ---------------------------
+
+def test_identical_results_pass(tmp_path, expected):
+    done = run_compare(tmp_path, frame(), expected)
+    assert done.returncode == 0, done.stderr
+    report = read_report(tmp_path / "compare.csv")
+    assert list(report["status"]) == ["PASS"] * len(ROWS)
+    assert (report["diff"] == 0).all()
+    md = (tmp_path / "compare.md").read_text().splitlines()
+    assert md[0] == f"**compare PASS: 0 FAIL, 0 MISSING, 0 IMPROVED, 0 NEW, {len(ROWS)} PASS against {expected}**"
+    assert [c.strip() for c in md[4].split("|")[1:-1]] == ["key", "ours", "reference", "diff", "tolerance",
+                                                          "status", "note"]
+
+
+@pytest.mark.parametrize("metric, delta, status", [
+    ("mean_deg", +0.01, "FAIL"),    # a higher error (every direction: test_direction_and_tolerance)
+    ("r1", +0.01, "IMPROVED"),      # a higher recall
+])
+def test_beyond_tolerance_fails_with_exit_1(tmp_path, expected, metric, delta, status):
+    done = run_compare(tmp_path, shifted(metric, delta), expected)
+    assert done.returncode == 1
+    found = statuses(tmp_path / "compare.csv")
+    changed = {k: s for k, s in found.items() if s != "PASS"}
+    assert list(changed.values()) == [status] and metric in next(iter(changed))
+    md = (tmp_path / "compare.md").read_text()
+    assert md.startswith(f"**compare FAIL: {int(status == 'FAIL')} FAIL, 0 MISSING, {int(status == 'IMPROVED')} "
+                         "IMPROVED, 0 NEW, 4 PASS")
+    # Non-PASS rows come first in the table.
+    assert md.splitlines()[6].split("|")[6].strip() == status
+    assert "compare FAIL" in done.stderr
+
+
+def test_removed_row_is_missing(tmp_path, expected):
+    done = run_compare(tmp_path, frame(ROWS[1:]), expected)
+    assert done.returncode == 1
+    found = statuses(tmp_path / "compare.csv")
+    assert found["vigor/same/known/cbev/-/r1"] == "MISSING"
+    assert sorted(found.values()) == ["MISSING"] + ["PASS"] * 4
+    report = read_report(tmp_path / "compare.csv")
+    missing = report[report["status"] == "MISSING"].iloc[0]
+    assert missing["ours"] == "" and float(missing["reference"]) == 50.0
+
+
+def test_missing_column_is_exit_2_naming_file_and_column(tmp_path, expected):
+    done = run_compare(tmp_path, frame().drop(columns=["labels"]), expected)
+    assert done.returncode == 2
+    assert str(tmp_path / "ours.csv") in done.stderr and "labels" in done.stderr
+    assert not (tmp_path / "compare.md").exists()
+
+
+def test_paper_rows_equal_to_published_pass_and_a_drop_fails(tmp_path):
+    published = load_published()
+    own = published[published["method"].isin(["baseline", "cbev", "data"])]
+    ours = own.drop(columns="table").drop_duplicates().assign(**{**PROTOCOL, "data_source": "real",
+                                                                   "flavour": "paper"})[RESULT_COLUMNS]
+    done = run_compare(tmp_path, ours, REPO / "results" / "published.csv")
+    assert done.returncode == 0, done.stderr
+    report = read_report(tmp_path / "compare.csv")
+    assert len(report) == len(own) and set(report["status"]) == {"PASS"}
+
+    key = (ours["method"] == "cbev") & (ours["dataset"] == "vigor") & (ours["split"] == "cross") \
+        & (ours["orientation"] == "unknown") & (ours["variant"] == "") & (ours["metric"] == "r1")
+    assert key.sum() == 1
+    ours.loc[key, "value"] -= 2.0
+    done = run_compare(tmp_path, ours, REPO / "results" / "published.csv", "--flavour", "paper")
+    assert done.returncode == 1
+    found = statuses(tmp_path / "compare.csv")
+    assert found["table 1: Unknown orientation / C-BEV; Cross-area / R@1"] == "FAIL"
+    assert sorted(set(found.values())) == ["FAIL", "PASS"]
+
+
+# --- statuses, through the library ----------------------------------------------------------
+
+@pytest.mark.parametrize("metric, delta, status", [
+    ("r1", -1e-3, "FAIL"), ("r1", 1e-3, "IMPROVED"),
+    ("median_m", 1e-3, "FAIL"), ("median_m", -1e-3, "IMPROVED"),
+    ("mean_deg", 1e-3, "FAIL"), ("mean_deg", -1e-3, "IMPROVED"),
+    ("min_side_train_m", 1e-3, "FAIL"), ("min_side_train_m", -1e-3, "FAIL"),   # no better side length
+    ("r1", -5e-7, "PASS"), ("median_m", 9e-7, "PASS"),                          # within 1e-6
+])
+def test_direction_and_tolerance(metric, delta, status):
+    result = compare_expected(shifted(metric, delta), frame(), TOL)
+    row = result[result["metric"] == metric].iloc[0]
+    assert row["status"] == status
+    assert row["diff"] == pytest.approx(delta)
+    assert bool(row["fails"]) == (status != "PASS")
+    assert set(result[result["metric"] != metric]["status"]) == {"PASS"}
+
+
+def test_extra_row_is_new_and_fails():
+    extra = ("cvusa", "main", "known", "cbev", "", "hit_rate", 40.0)
+    result = compare_expected(frame(ROWS + [extra]), frame(), TOL)
+    assert result["status"].tolist() == ["NEW"] + ["PASS"] * len(ROWS)
+    assert result.iloc[0]["key"] == "cvusa/main/known/cbev/-/hit_rate" and result.iloc[0]["fails"]
+
+
+def test_nothing_compared_is_no_pass():
+    result = compare_expected(frame([]), frame([]), TOL)
+    assert result.empty and report_failed(result)
+    assert summary_line(result).startswith("compare FAIL")
+
+
+def test_protocol_mismatch_is_a_fail_naming_the_fact():
+    result = compare_expected(frame(seed=1), frame(), TOL)
+    assert set(result["status"]) == {"FAIL"} and len(result) == len(ROWS)
+    assert all(note == "protocol differs: seed 1 (ours) vs 0 (reference)" for note in result["note"])
+    # The values agree, yet nothing passes: a number is comparable only under the same protocol.
+    assert (result["diff"] == 0).all()
+    result = compare_expected(frame(r1p_convention="vigor"), frame(), TOL)
+    assert set(result["status"]) == {"FAIL"} and "r1p_convention vigor (ours) vs sample4geo" in result["note"][0]
+
+
+def test_paper_tolerances_and_synthetic_data():
+    published = load_published()
+    own = published[published["table"] == 4]
+    base = own.drop(columns="table").assign(**{**PROTOCOL, "data_source": "real"})[RESULT_COLUMNS]
+    near = base.copy()
+    near.loc[near["metric"] == "mean_m", "value"] += 0.29        # within 0.3 m
+    near.loc[near["metric"] == "mean_deg", "value"] -= 0.6       # better beyond 0.5 deg
+    result = compare_paper(near, published, PAPER_TOL)
+    t4 = result[result["table"] == 4]
+    assert set(t4[t4["metric"] == "mean_m"]["status"]) == {"PASS"}
+    assert set(t4[t4["metric"] == "mean_deg"]["status"]) == {"IMPROVED"}
+    # Not measured: tables 1-3, 5, 6 and Table 7's 50m row; its 0m row is the default run (Table 4's).
+    t7 = result[result["table"] == 7]
+    assert (result[~result["table"].isin([4, 7])]["status"] == "MISSING").all()
+    assert (t7["key"].str.startswith("table 7: 50m") == (t7["status"] == "MISSING")).all()
+    # The same numbers measured on synthetic data are never compared with the paper's.
+    result = compare_paper(base.assign(data_source="synthetic"), published, PAPER_TOL)
+    t4 = result[result["table"] == 4]
+    assert set(t4["status"]) == {"FAIL"} and t4["note"].str.startswith("measured on synthetic data").all()
+
+
+def test_conflicting_values_in_two_files_are_an_error(tmp_path):
+    from cbev.errors import DataError
+
+    a = write(tmp_path / "a.csv", frame())
+    b = write(tmp_path / "b.csv", shifted("r1", 1.0))
+    assert len(read_result_files([a, write(tmp_path / "c.csv", frame())])) == len(ROWS)   # shared rows: once
+    with pytest.raises(DataError, match="different values") as info:
+        read_result_files([a, b])
+    assert str(a) in str(info.value) and str(b) in str(info.value)
+
+
+# --- update-expected, and the workflow's two-step verdict -----------------------------------
+
+def test_update_expected_round_trip(tmp_path, capsys):
+    shuffled = frame().iloc[::-1]
+    results = write(tmp_path / "ours.csv", shuffled)
+    out = tmp_path / "expected" / "smoke.csv"
+    assert main(["update-expected", "--results", str(results), "--flavour", "smoke", "--out", str(out)]) == 0
+    written = pd.read_csv(out, keep_default_na=False)
+    assert list(written.columns) == RESULT_COLUMNS
+    keys = ["dataset", "split", "orientation", "method", "variant", "metric"]
+    assert written[keys].astype(str).values.tolist() == sorted(frame()[keys].astype(str).values.tolist())
+    comparison = compare_results(read_result_files([results]), out, {"expected": TOL, "paper": PAPER_TOL})
+    assert not comparison.failed and comparison.counts["PASS"] == len(ROWS)
+    first = out.read_bytes()
+    assert main(["update-expected", "--results", str(results), "--flavour", "smoke", "--out", str(out)]) == 0
+    assert out.read_bytes() == first
+    # Rows of another flavour, or the paper's numbers, are refused (exit 2).
+    assert main(["update-expected", "--results", str(results), "--flavour", "synthetic", "--out", str(out)]) == 2
+    assert main(["update-expected", "--results", str(results), "--flavour", "paper", "--out", str(out)]) == 2
+    assert "flavour" in capsys.readouterr().err
+
+
+def test_exit_zero_report_then_check(tmp_path, expected):
+    md, csv = tmp_path / "compare.md", tmp_path / "compare.csv"
+    results = write(tmp_path / "ours.csv", shifted("r1", -1.0))
+    args = ["compare", "--results", str(results), "--expected", str(expected), "--out-md", str(md),
+            "--out-csv", str(csv)]
+    assert main(args + ["--exit-zero"]) == 0 and md.exists() and csv.exists()
+    assert main(["compare", "--check", str(csv)]) == 1
+    assert main(args) == 1
+    write(results, frame())
+    assert main(args + ["--exit-zero"]) == 0 and main(["compare", "--check", str(csv)]) == 0
+
+
+def test_snakemake_compare_fails_and_keeps_the_report(tmp_path):
+    """The real rules on handmade tables: the run fails, tables/compare.* and the log remain."""
+    ours = frame()
+    for n in range(1, 8):
+        write(tmp_path / "results" / "data" / f"table{n}.csv", ours.iloc[[n % len(ROWS)]])
+    write(tmp_path / "tests" / "expected" / "smoke.csv", shifted("r5", 1.0))
+    env = {**os.environ, "OMP_NUM_THREADS": "1",
+           "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ.get('PATH', '')}"}
+    done = subprocess.run(
+        [sys.executable, "-m", "snakemake", "-s", str(REPO / "Snakefile"), "-d", str(tmp_path), "-c1",
+         "--configfile", str(REPO / "config" / "config.yaml"), str(REPO / "config" / "smoke.yaml"),
+         "--allowed-rules", "compare_report", "compare", "--", "compare"],
+        cwd=tmp_path, capture_output=True, text=True, env=env)
+    assert done.returncode != 0, done.stdout + done.stderr
+    summary = "compare FAIL: 1 FAIL, 0 MISSING, 0 IMPROVED, 0 NEW, 4 PASS"
+    assert (tmp_path / "tables" / "compare.md").read_text().startswith(f"**{summary}")
+    assert statuses(tmp_path / "tables" / "compare.csv")["vigor/cross/known/baseline/-/r5"] == "FAIL"
+    assert (tmp_path / "logs" / "compare.log").read_text().startswith(summary)
