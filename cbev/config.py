@@ -74,6 +74,11 @@ def check_consistency(config: dict, source: str = "config") -> None:
         if name == "vigor" and sizes["pano_size"][1] != 2 * sizes["pano_size"][0]:
             raise ConfigError("VIGOR panoramas are 2:1 (width = 2 x height)", path=source,
                               key=f"prepare.sizes.{name}.pano_size")
+    if "temperature" not in config["train"]["stage1"]:
+        raise ConfigError("stage 1 needs its temperature", path=source, key="train.stage1.temperature")
+    if "temperature" in config["train"]["stage2"]:
+        raise ConfigError("stage 2's temperature is model.stage2.temperature", path=source,
+                          key="train.stage2.temperature")
     s2 = config["model"]["stage2"]
     if str(s2["stride"]) not in s2["channels"]:
         raise ConfigError(f"stride {s2['stride']} has no channel count", path=source,

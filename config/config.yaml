@@ -48,12 +48,15 @@ model:
 
 train:
   num_workers: 0
-  stage1: {epochs: 8, batch_size: 64, lr: 1.0e-3, weight_decay: 0.01, warmup_epochs: 1,
-           mining_every: 2, label_smoothing: 0.1, temperature: 0.01, min_distance_m: 0.0,
+  # The paper: batch 128 / 18, 40 / 20 epochs, lr 1e-3 / 1e-4, temperature 0.01 in both stages.
+  # From scratch on the synthetic world, stage 1 collapses to a constant embedding at temperature 0.01
+  # (measured); 0.05 learns. Stage 2 learns at 0.01.
+  stage1: {epochs: 30, batch_size: 32, lr: 1.0e-3, weight_decay: 0.01, warmup_epochs: 1,
+           mining_every: 2, label_smoothing: 0.1, temperature: 0.05, min_distance_m: 0.0,
            checkpoint_every: 20}
-  stage2: {epochs: 6, batch_size: 32, lr: 1.0e-3, weight_decay: 0.01, warmup_epochs: 1,
-           mining_every: 2, label_smoothing: 0.1, temperature: 0.01, min_distance_m: 0.0,
-           checkpoint_every: 20}
+  # Stage 2's temperature is model.stage2.temperature (it scales the pose logits inside the score).
+  stage2: {epochs: 30, batch_size: 32, lr: 1.0e-3, weight_decay: 0.01, warmup_epochs: 1,
+           mining_every: 2, label_smoothing: 0.1, min_distance_m: 0.0, checkpoint_every: 20}
 
 eval:
   k: 100                  # stage-1 candidates reranked by C-BEV (the paper: 100)

@@ -89,7 +89,7 @@ def _to_float(tokens: np.ndarray, path: Path, lines: np.ndarray, what: str) -> n
             except ValueError:
                 ok = False
             if not ok:
-                raise DataError(f"{what} {tokens[idx]!r} is not a finite number", path=path,
+                raise DataError(f"{what} {str(tokens[idx])!r} is not a finite number", path=path,
                                 line=int(lines[idx[0]]))
     return values
 
@@ -100,7 +100,7 @@ def _split_panorama_names(names: np.ndarray, path: Path | None,
     parts = [n.rsplit(",", 3) for n in names]
     for i, p in enumerate(parts):
         if len(p) != 4 or p[3] != ".jpg" or not p[0]:
-            raise DataError(f"panorama name {names[i]!r} is not '<panoid>,<lat>,<lon>,.jpg'",
+            raise DataError(f"panorama name {str(names[i])!r} is not '<panoid>,<lat>,<lon>,.jpg'",
                             path=path, line=int(lines[i]))
     arr = np.array([(p[1], p[2]) for p in parts], dtype=str).reshape(len(parts), 2)
     return arr[:, 0], arr[:, 1]
@@ -115,7 +115,7 @@ def _split_aerial_names(names: np.ndarray, path: Path | None,
     for i, p in enumerate(parts):
         if len(p) != 2:
             row = np.unravel_index(i, names.shape)[0]
-            raise DataError(f"aerial name {flat[i]!r} is not 'satellite_<lat>_<lon>.png'",
+            raise DataError(f"aerial name {str(flat[i])!r} is not 'satellite_<lat>_<lon>.png'",
                             path=path, line=int(lines[row]))
     arr = np.array(parts, dtype=str).reshape(names.shape + (2,))
     return arr[..., 0], arr[..., 1]

@@ -18,7 +18,7 @@ from cbev.config import config_hash
 from cbev.data.dataset import ImageDataset, PreparedData, fixed_test_headings
 from cbev.eval.metrics import angle_errors, hit_rate, one_percent_k, recall_at_k, rerank_ranks, rerank_scores
 from cbev.eval.retrieval import retrieve
-from cbev.models.matching import score_volume, score_volume_candidates
+from cbev.models.matching import aerial_spectrum, correlate_candidates, score_volume, template_spectrum
 from cbev.models.pose import expected_pose
 from cbev.report.results import data_source, result_frame
 from cbev.train.trainer import build_model, embed, resolve_device
@@ -122,11 +122,15 @@ def evaluate(config: dict, prepared: str | Path, setting: Setting, stage1: str |
     f_bev, mask = bev_maps(model2, data, "pano", rows, device, headings=headings, desc="F_B")
     bev = torch.empty(len(rows), k_max)
     chunk = max(1, ecfg["rerank_chunk"])
+    # Each aerial's spectrum is computed once and each query's rotated templates once; a candidate
+    # costs only the per-frequency channel contraction and the partial inverse FFT.
+    spectra = aerial_spectrum(f_aerial, model2.l_B, model2.n_t)
     for start in tqdm(range(0, len(rows), chunk), desc="rerank", leave=False):
         sl = slice(start, start + chunk)
-        cands = f_aerial[cand[sl]]  # (q, K, c, l_A, l_A)
-        vol = score_volume_candidates(cands, f_bev[sl], mask.expand(cands.shape[0], -1, -1, -1),
-                                      model2.n_theta, model2.n_t) / model2.temperature
+        fb = f_bev[sl]
+        templates = template_spectrum(fb, mask.expand(len(fb), -1, -1, -1), model2.n_theta,
+                                      f_aerial.shape[-1], model2.n_t)
+        vol = correlate_candidates(spectra[cand[sl]], templates) / model2.temperature
         bev[sl] = torch.logsumexp(vol.flatten(2), dim=2)
     for k in sorted(set(ecfg["ks"]) | {ecfg["k"]}):
         kk = min(k, k_max)

@@ -9,13 +9,16 @@ def create_backbone(cfg: dict, features_only: bool = False, out_indices: tuple[i
     """timm.create_model from a config section {name, pretrained, depths?, dims?}.
 
     `depths` / `dims` override the architecture of timm's ConvNeXt (a small ConvNeXt without
-    pretrained weights for CPU runs). Weights are loaded only when `pretrained` is true.
+    pretrained weights for CPU runs); `ls_init_value` its layer-scale init (timm's 1e-6 suits
+    fine-tuning; a net trained from scratch in a few minutes learns faster with 1). Weights are loaded only when `pretrained` is true.
     """
     kwargs = {}
     if cfg.get("depths"):
         kwargs["depths"] = tuple(cfg["depths"])
     if cfg.get("dims"):
         kwargs["dims"] = tuple(cfg["dims"])
+    if cfg.get("ls_init_value") is not None:
+        kwargs["ls_init_value"] = float(cfg["ls_init_value"])
     if features_only:
         kwargs["features_only"] = True
         if out_indices is not None:

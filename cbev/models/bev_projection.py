@@ -9,6 +9,8 @@ cells; metres = cells x the cell size of the aerial feature map.
 """
 from __future__ import annotations
 
+import functools
+
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
@@ -54,13 +56,17 @@ def polar_attention(f_p: Tensor, depth_logits: Tensor) -> Tensor:
     return torch.einsum("bkvu,bcvu->bcku", weights, f_p)
 
 
-def _polar_grid(l_B: int, w: int) -> Tensor:
-    """grid_sample grid (1, l_B, l_B, 2) into a polar map padded circularly to width w + 2 (align_corners=True)."""
+@functools.lru_cache(maxsize=32)
+def _polar_grid(l_B: int, w: int, dtype: torch.dtype, device: torch.device) -> Tensor:
+    """grid_sample grid (1, l_B, l_B, 2) into a polar map padded circularly to width w + 2 (align_corners=True).
+
+    Cached per device; never modified in place.
+    """
     r, a = bev_cell_polar(l_B)
     u = (a / 360.0 + 0.5) * w - 0.5 + 1.0  # column in the padded map, in [0.5, w + 0.5]
     x = 2.0 * u / (w + 1) - 1.0
     y = 2.0 * r / (l_B / 2.0) - 1.0  # bin index r / R * (d - 1), normalised; beyond R clamps (masked anyway)
-    return torch.stack([x, y], dim=-1)[None]
+    return torch.stack([x, y], dim=-1)[None].to(dtype=dtype, device=device)
 
 
 def polar_to_cartesian(f_polar: Tensor, l_B: int) -> tuple[Tensor, Tensor]:
@@ -72,7 +78,7 @@ def polar_to_cartesian(f_polar: Tensor, l_B: int) -> tuple[Tensor, Tensor]:
     b, _, d, w = f_polar.shape
     depth_bin_centres(d, l_B)  # validates d
     padded = torch.cat([f_polar[..., -1:], f_polar, f_polar[..., :1]], dim=-1)
-    grid = _polar_grid(l_B, w).to(dtype=f_polar.dtype, device=f_polar.device).expand(b, -1, -1, -1)
+    grid = _polar_grid(l_B, w, f_polar.dtype, f_polar.device).expand(b, -1, -1, -1)
     f_bev = F.grid_sample(padded, grid, mode="bilinear", padding_mode="border", align_corners=True)
     if l_B % 2 == 1:
         # The camera cell (r = 0) has no azimuth: it takes bin 0 of all columns, so that rolling the

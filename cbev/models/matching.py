@@ -6,14 +6,14 @@ theta_i about its centre ((l_B - 1) / 2) and cross-correlated with the north-up 
 index (i, j) is the valid correlation offset (i + o, j + o) with o = (l_A - l_B + 1 - n_t) // 2: rows run
 south, columns east. Scores are raw inner products of the masked template with the aerial map.
 
-All rotations are evaluated at once in the Fourier domain. The per-frequency channel contraction
-sum_c A_c(k) conj(T_c(k)) is one batched real GEMM: the aerial spectrum is stored as [Re A | Im A]
-(2c reals per frequency) and each template spectrum as the real matrix [[Re T, -Im T], [Im T, Re T]]
-(2c x 2 n_theta, columns interleaved so the product is a complex tensor in place). Only the part of the
-aerial map that valid offsets o .. o + n_t - 1 touch (n_t + l_B - 1 cells per axis) is transformed, at
-the smallest 5-smooth FFT size that holds it, so circular correlation equals valid correlation there.
-When n_t == 1 a single offset is scored and no FFT is used: one GEMM of flattened maps.
-
+All rotations are evaluated at once in the Fourier domain. Only the part of the aerial map that the kept
+offsets o .. o + n_t - 1 touch (n_t + l_B - 1 cells per axis) is transformed, zero-padded to the smallest
+5-smooth FFT size n that holds it, so circular correlation equals valid correlation there. Per frequency,
+the channel contraction sum_c A_c conj(T_c) of all candidates and rotations is one complex GEMM
+(candidates x c) @ (c x n_theta). The kept n_t x n_t window is synthesised by two more complex GEMMs with
+partial inverse DFT matrices (rows, then the Hermitian half of the columns), which at these sizes beats
+inverse FFTs of the whole n x n map. When n_t == 1 a single offset is scored without any transform: one
+GEMM of flattened maps.
 Callers that score one aerial against many queries precompute `aerial_spectrum` once per aerial and
 `template_spectrum` once per query, then call `correlate_pairwise` or `correlate_candidates`.
 """
@@ -317,6 +317,22 @@ def _inverse(prod: Tensor, g: MatchGeometry) -> Tensor:
     return torch.matmul(rows.transpose(-1, -2), gm).real  # (L, n_t, M, n_t)
 
 
+# On the CPU, work is split into equal chunks whose largest intermediate stays below this size: the
+# allocator then recycles its buffers instead of mapping fresh zeroed pages for each (which costs as much
+# as the arithmetic here), while each per-frequency GEMM keeps enough rows. GPUs take the work whole.
+_CPU_CHUNK_BYTES = 16 * 2**20
+
+
+def _chunks(total: int, bytes_per_unit: int, device: torch.device) -> list[tuple[int, int]]:
+    """Half-open ranges covering 0 .. total in near-equal chunks of at most _CPU_CHUNK_BYTES each."""
+    if device.type != "cpu" or total == 0:
+        return [(0, total)]
+    n = -(-total * bytes_per_unit // _CPU_CHUNK_BYTES)  # ceil
+    n = max(1, min(total, n))
+    bounds = [round(i * total / n) for i in range(n + 1)]
+    return list(zip(bounds[:-1], bounds[1:]))
+
+
 def correlate_pairwise(aerial: AerialSpectra, template: TemplateSpectra) -> Tensor:
     """Every query against every aerial: aerial batch (A,), template (Q,) -> (Q, A, n_theta, n_t, n_t)."""
     g = _check_pair(aerial, template)
@@ -328,28 +344,51 @@ def correlate_pairwise(aerial: AerialSpectra, template: TemplateSpectra) -> Tens
             w = template.data.permute(1, 0, 2).reshape(-1, q * nth)  # (D, Q n_theta)
             s = (aerial.data @ w).reshape(a, q, nth).transpose(0, 1)
             return s.reshape(q, a, nth, 1, 1)
-        # One complex GEMM per frequency over all aerials and all (query, rotation) columns.
+        # One complex GEMM per frequency over the aerials and all (query, rotation) columns.
         w = template.data.permute(1, 2, 0, 3).reshape(g.n_freq, template.channels, q * nth)
-        prod = torch.matmul(aerial.data.transpose(0, 1), w)  # (n_freq, A, Q n_theta)
-        out = _inverse(prod.reshape(1, g.n_freq, a * q * nth), g)
-        out = out.reshape(g.n_t, a, q, nth, g.n_t)
-        return out.permute(2, 1, 3, 0, 4).contiguous()
+        out = aerial.data.real.new_empty(q, a, nth, g.n_t, g.n_t)
+        unit = g.n_freq * q * nth * aerial.data.element_size()
+        for i, j in _chunks(a, unit, aerial.data.device):
+            prod = torch.matmul(aerial.data[i:j].transpose(0, 1), w)  # (n_freq, a', Q n_theta)
+            vol = _inverse(prod.reshape(1, g.n_freq, (j - i) * q * nth), g).reshape(g.n_t, j - i, q, nth, g.n_t)
+            out[:, i:j] = vol.permute(2, 1, 3, 0, 4)
+        return out
 
 
-def correlate_candidates(aerial: AerialSpectra, template: TemplateSpectra) -> Tensor:
-    """Each query against its own candidates: aerial batch (Q, K), template (Q,) -> (Q, K, n_theta, n_t, n_t)."""
+def correlate_candidates(aerial: AerialSpectra, template: TemplateSpectra, index: Tensor | None = None) -> Tensor:
+    """Each query against its own candidates -> (Q, K, n_theta, n_t, n_t).
+
+    aerial has batch shape (Q, K) (the candidates of each query), or, with index (Q, K) of aerial rows,
+    batch shape (A,): a database whose candidates are gathered chunk by chunk (no full copy).
+    """
     g = _check_pair(aerial, template)
     q, nth = len(template), template.n_theta
-    if len(aerial.batch_shape) != 2 or aerial.batch_shape[0] != q:
+    if index is not None:
+        if len(aerial.batch_shape) != 1 or index.dim() != 2 or index.shape[0] != q:
+            raise ValueError(f"index must be (Q = {q}, K) into aerial spectra of batch shape (A,), got index "
+                             f"{tuple(index.shape)} and aerial batch shape {tuple(aerial.batch_shape)}")
+        k = index.shape[1]
+    elif len(aerial.batch_shape) != 2 or aerial.batch_shape[0] != q:
         raise ValueError(f"correlate_candidates needs aerial spectra of batch shape ({q}, K), "
                          f"got {tuple(aerial.batch_shape)}")
-    k = aerial.batch_shape[1]
+    else:
+        k = aerial.batch_shape[1]
+
+    def block(i: int, j: int) -> Tensor:
+        return aerial.data[index[:, i:j]] if index is not None else aerial.data[:, i:j]
+
     with _full_precision(aerial.data.device):
         if g.inner:
-            return torch.matmul(aerial.data, template.data).reshape(q, k, nth, 1, 1)
-        prod = torch.matmul(aerial.data.transpose(1, 2), template.data)  # (Q, n_freq, K, n_theta)
-        out = _inverse(prod.reshape(q, g.n_freq, k * nth), g).reshape(q, g.n_t, k, nth, g.n_t)
-        return out.permute(0, 2, 3, 1, 4).contiguous()
+            return torch.cat([torch.matmul(block(i, j), template.data)
+                              for i, j in _chunks(k, q * aerial.data.shape[-1] * aerial.data.element_size(),
+                                                  aerial.data.device)], dim=1).reshape(q, k, nth, 1, 1)
+        out = aerial.data.real.new_empty(q, k, nth, g.n_t, g.n_t)
+        unit = q * g.n_freq * max(nth, template.channels) * aerial.data.element_size()
+        for i, j in _chunks(k, unit, aerial.data.device):
+            prod = torch.matmul(block(i, j).transpose(1, 2), template.data)  # (Q, n_freq, k', n_theta)
+            vol = _inverse(prod.reshape(q, g.n_freq, (j - i) * nth), g).reshape(q, g.n_t, j - i, nth, g.n_t)
+            out[:, i:j] = vol.permute(0, 2, 3, 1, 4)
+        return out
 
 
 def score_volume(f_aerial: Tensor, f_bev: Tensor, mask: Tensor | None, n_theta: int, n_t: int,

@@ -11,9 +11,9 @@ from cbev.models.backbone import create_backbone
 class RetrievalModel(nn.Module):
     def __init__(self, backbone_cfg: dict) -> None:
         super().__init__()
-        self.backbone = create_backbone(backbone_cfg, features_only=True, out_indices=(3,))
+        # timm's classifier-free model: last stage, global average pool, and ConvNeXt's head norm.
+        self.backbone = create_backbone(backbone_cfg, features_only=False)
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         """(B, 3, H, W) -> (B, D) unit vectors; works for aerials and panoramas alike."""
-        feats = self.backbone(images)[-1]
-        return F.normalize(feats.mean(dim=(2, 3)), dim=1)
+        return F.normalize(self.backbone(images), dim=1)

@@ -138,7 +138,7 @@ def train(stage: str, config: dict, prepared: str | Path, benchmark: str, orient
     optimizer = torch.optim.AdamW(model.parameters(), lr=tcfg["lr"], weight_decay=tcfg["weight_decay"])
     scheduler = cosine_with_warmup(optimizer, warmup_steps=int(tcfg["warmup_epochs"] * steps_per_epoch),
                                    total_steps=tcfg["epochs"] * steps_per_epoch)
-    scorer = _Scorer(stage, model, tcfg.get("temperature", 0.01))
+    scorer = _Scorer(stage, model, tcfg.get("temperature", 0.0))  # stage 2: the model's own
     pos_rows = queries["pos"].to_numpy()
 
     def mine_with(embedder: torch.nn.Module) -> None:
@@ -150,6 +150,7 @@ def train(stage: str, config: dict, prepared: str | Path, benchmark: str, orient
         sampler.set_neighbours(sampler.embedding_table(q_emb, a_emb))
 
     start_epoch, start_batch, history = 0, 0, []
+    resumed_losses, resumed_recalls = [], []  # batches of the resumed epoch trained before its checkpoint
     ckpt_dir = out_dir / "checkpoints"
     # A checkpoint is resumed only if it was written by this very job (same config, data and stage);
     # a stale one from an earlier config is set aside, never mixed in.
@@ -166,6 +167,7 @@ def train(stage: str, config: dict, prepared: str | Path, benchmark: str, orient
                                 map_location=device)
         start_epoch, start_batch = state["extra"]["epoch"], state["extra"]["batch"]
         history = state["extra"]["history"]
+        resumed_losses, resumed_recalls = state["extra"].get("losses", []), state["extra"].get("recalls", [])
     elif stage == "stage2" and mining_model is not None:
         from cbev.models.retrieval import RetrievalModel
 
@@ -185,7 +187,9 @@ def train(stage: str, config: dict, prepared: str | Path, benchmark: str, orient
         local = [b[world.rank * len(b) // world.size:(world.rank + 1) * len(b) // world.size] for b in batches]
         loader = DataLoader(train_set, batch_sampler=local[start_batch:], collate_fn=_collate,
                             num_workers=config["train"]["num_workers"])
-        t0, losses, recalls = time.time(), [], []
+        # An epoch resumed inside logs the means over all its batches, as an uninterrupted one does.
+        t0 = time.time()
+        losses, recalls = (list(resumed_losses), list(resumed_recalls)) if start_batch else ([], [])
         bar = tqdm(loader, desc=f"{stage} epoch {epoch + 1}/{tcfg['epochs']}", leave=False,
                    disable=not dist_utils.is_main(), initial=start_batch, total=len(batches))
         for i, batch in enumerate(bar, start=start_batch):
@@ -205,7 +209,7 @@ def train(stage: str, config: dict, prepared: str | Path, benchmark: str, orient
                 save_checkpoint(ckpt_dir / "last.pt", model=net, optimizer=optimizer, scheduler=scheduler,
                                 sampler=sampler.state_dict(position=i + 1), epoch=epoch, step=i + 1,
                                 extra={"epoch": epoch, "batch": i + 1, "history": history,
-                                       "config_hash": run_hash})
+                                       "losses": losses, "recalls": recalls, "config_hash": run_hash})
         history = history + [{"epoch": epoch + 1, "loss": float(np.mean(losses)) if losses else float("nan"),
                               "lr": optimizer.param_groups[0]["lr"],
                               "in_batch_r1": float(np.mean(recalls)) if recalls else float("nan"),

@@ -121,6 +121,7 @@ rule ablation_pixel_size:
 rule figures:
     input:
         "figures/vigor_samples.png",
+        FIGURE_FILES,
 
 
 rule tables:

@@ -30,7 +30,7 @@ $defs:
     type: object
     additionalProperties: false
     required: [epochs, batch_size, lr, weight_decay, warmup_epochs, mining_every, label_smoothing,
-               temperature, min_distance_m, checkpoint_every]
+               min_distance_m, checkpoint_every]
     properties:
       epochs: {$ref: "#/$defs/posint"}
       batch_size: {type: integer, minimum: 2}
@@ -39,7 +39,7 @@ $defs:
       warmup_epochs: {type: number, minimum: 0}
       mining_every: {$ref: "#/$defs/posint"}
       label_smoothing: {type: number, minimum: 0, exclusiveMaximum: 1}
-      temperature: {type: number, exclusiveMinimum: 0}
+      temperature: {type: number, exclusiveMinimum: 0, description: stage 1 only}
       min_distance_m: {type: number, minimum: 0}
       checkpoint_every: {$ref: "#/$defs/posint"}
 required: [flavour, seed, device, data_dir, datasets, synthetic, prepare, protocol, model, train, eval,
@@ -141,6 +141,7 @@ properties:
           pretrained: {type: boolean}
           depths: {type: ["array", "null"], items: {$ref: "#/$defs/posint"}, minItems: 4, maxItems: 4}
           dims: {type: ["array", "null"], items: {$ref: "#/$defs/posint"}, minItems: 4, maxItems: 4}
+          ls_init_value: {type: ["number", "null"], exclusiveMinimum: 0}
       stage2:
         type: object
         additionalProperties: false
