@@ -14,7 +14,8 @@ from typing import Callable
 
 from cbev.errors import CbevError
 
-COMMANDS: dict[str, Callable[[argparse.Namespace, dict], int | None]] = {}  # returns the exit status
+COMMANDS: dict[str, Callable[[argparse.Namespace, dict], int | None]] = {}
+TORCH_COMMANDS = {"train", "evaluate", "figure"}
 
 
 def command(name: str):
@@ -250,7 +251,8 @@ def main(argv: list[str] | None = None) -> int:
 
         overlay = json.loads(args.config_json) if args.config_json else None
         config = load_config(args.config, overrides=overlay, consistency=overlay is None)
-        _set_threads(args.threads)
+        if args.command in TORCH_COMMANDS:  # importing torch costs seconds: only where it is used
+            _set_threads(args.threads)
         status = COMMANDS[args.command](args, config)
     except CbevError as exc:
         print(f"cbev {args.command}: error: {exc}", file=sys.stderr)

@@ -1,0 +1,90 @@
+"""The workflow end to end: the smoke DAG from a clean copy (tables, figures, comparison), and dry runs
+that plan only what a target needs."""
+import os
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from cbev.config import REPO_ROOT
+
+TABLES = [f"table{n}.{ext}" for n in range(1, 8) for ext in ("md", "tex")]
+
+
+def _env() -> dict:
+    env = dict(os.environ)
+    env["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{env.get('PATH', '')}"
+    env.setdefault("OMP_NUM_THREADS", "1")
+    return env
+
+
+def _clean_copy(dest: Path) -> Path:
+    """The repository's files as a fresh clone would have them (no data, results or logs)."""
+    listed = subprocess.run(["git", "ls-files", "-co", "--exclude-standard"], cwd=REPO_ROOT,
+                            capture_output=True, text=True, check=True).stdout.split("\n")
+    for name in filter(None, listed):
+        src = REPO_ROOT / name
+        if src.is_file():
+            (dest / name).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(src, dest / name)
+    return dest
+
+
+def _snakemake(args: list[str], cwd: Path, **kw) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "snakemake", *args], cwd=cwd, env=_env(),
+                          capture_output=True, text=True, **kw)
+
+
+def _planned_jobs(target: str, cwd: Path = REPO_ROOT, extra=()) -> dict[str, int]:
+    proc = _snakemake(["-n", "--forceall", "--nolock", target, *extra], cwd)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    stats = re.search(r"Job stats:\n.*?\n-+\s+-+\n(.*?)\n\s*\n", proc.stdout + proc.stderr, re.S)
+    assert stats, proc.stdout[-2000:]
+    jobs = {}
+    for line in stats.group(1).splitlines():
+        name, count = line.split()
+        jobs[name] = int(count)
+    return jobs
+
+
+@pytest.mark.slow
+def test_smoke_dag_end_to_end(tmp_path):
+    """`snakemake -j2 tables compare --workflow-profile workflow/profiles/ci` from a clean copy."""
+    work = _clean_copy(tmp_path / "repo")
+    proc = _snakemake(["-j2", "tables", "compare", "--workflow-profile", "workflow/profiles/ci"], work,
+                      timeout=1200)
+    assert proc.returncode == 0, (proc.stdout[-3000:] + proc.stderr[-3000:])
+    for name in TABLES:
+        text = (work / "tables" / name).read_text()
+        assert "synthetic" in text or name.startswith("table5")  # our rows say what they measured
+    compare = (work / "tables" / "compare.md").read_text()
+    assert compare.startswith("**compare PASS")
+    for figure in ("vigor_samples.png", "summary_bars.png", "reranking_examples.pdf", "pose_maps.png",
+                   "bev_illustration.png", "dataset_maps.png"):
+        assert (work / "figures" / figure).stat().st_size > 1000
+
+
+@pytest.mark.parametrize("target, allowed, forbidden", [
+    ("ablation_stride", {"synthesize", "prepare_dataset", "train", "evaluate"}, {"render_table"}),
+    ("ablation_boundary", {"synthesize", "prepare_dataset", "train", "evaluate"}, {"render_table"}),
+    ("table5", {"synthesize", "prepare_dataset", "side_lengths", "render_table", "table5"}, {"train"}),
+    ("prepare", {"synthesize", "prepare_dataset", "prepare"}, {"train", "evaluate"}),
+])
+def test_targets_plan_only_what_they_need(target, allowed, forbidden):
+    jobs = _planned_jobs(target)
+    assert set(jobs) - {"total", target} <= allowed, jobs
+    assert not (set(jobs) & forbidden), jobs
+
+
+def test_stride_ablation_trains_only_stage2_vigor_models():
+    proc = _snakemake(["-n", "--forceall", "--nolock", "ablation_stride", "--quiet", "rules"], REPO_ROOT)
+    assert proc.returncode == 0
+    out = _snakemake(["-n", "--forceall", "--nolock", "ablation_stride"], REPO_ROOT).stdout
+    trained = set(re.findall(r"results/models/([a-z]+-[a-z]+)/\w+/(stage\d)/(\w+)/model\.pt", out))
+    stage2_variants = {v for _, s, v in trained if s == "stage2"}
+    assert {t for t, _, _ in trained} <= {"vigor-same", "vigor-cross"}
+    assert stage2_variants == {"stride8", "stride16"}  # the default stride 4 is not trained again
+    assert _planned_jobs("ablation_stride")["prepare_dataset"] == 1  # only VIGOR
