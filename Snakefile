@@ -38,3 +38,4 @@ rule all:
     default_target: True
     input:
         rules.tables.input,
+        rules.compare.input,

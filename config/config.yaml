@@ -48,6 +48,9 @@ model:
 
 train:
   num_workers: 0
+  # How training jobs start: "python" (one process), or e.g. "torchrun --standalone --nproc_per_node 4"
+  # for DDP over 4 GPUs (the contrastive loss then spans the global batch).
+  launcher: python
   # The paper: batch 128 / 18, 40 / 20 epochs, lr 1e-3 / 1e-4, temperature 0.01 in both stages.
   # From scratch on the synthetic world, stage 1 collapses to a constant embedding at temperature 0.01
   # (measured); 0.05 learns. Stage 2 learns at 0.01.

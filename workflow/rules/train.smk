@@ -15,6 +15,7 @@ rule train:
         aerial=lambda wc: aerial_arrays(wc.variant)[0 if wc.stage == "stage1" else 1],
         mining=lambda wc, input: f"--mining-model {input.mining}" if input.mining else "",
         cfg=lambda wc: variant_config_json(wc.variant, wc.stage),
+        launcher=config["train"]["launcher"],
     threads: 1
     resources:
         gpu=1,
@@ -27,7 +28,7 @@ rule train:
     conda:
         ENV
     shell:
-        "python -m cbev train {wildcards.stage} --prepared {params.prepared} "
+        "{params.launcher} -m cbev train {wildcards.stage} --prepared {params.prepared} "
         "--benchmark {params.benchmark} --orientation {wildcards.orientation} --out {params.out} "
         "--aerial {params.aerial} {params.mining} --threads {threads} --config-json {params.cfg:q} "
         "> {log} 2>&1"

@@ -162,9 +162,10 @@ properties:
   train:
     type: object
     additionalProperties: false
-    required: [num_workers, stage1, stage2]
+    required: [num_workers, launcher, stage1, stage2]
     properties:
       num_workers: {type: integer, minimum: 0}
+      launcher: {type: string, pattern: "^(python|torchrun( .*)?)$"}
       stage1: {$ref: "#/$defs/train_stage"}
       stage2: {$ref: "#/$defs/train_stage"}
   eval:
