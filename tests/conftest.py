@@ -158,10 +158,14 @@ def reference_run(training_world) -> Path:
     return run
 
 
+WALL_CLOCK_COLUMNS = ("seconds", "data_seconds")
+
+
 def _log_without_seconds(path: Path) -> list[list[str]]:
+    """log.csv without its wall-clock columns (everything else is deterministic)."""
     rows = [line.split(",") for line in path.read_text(encoding="utf-8").splitlines()]
-    drop = rows[0].index("seconds")
-    return [row[:drop] + row[drop + 1:] for row in rows]
+    keep = [i for i, name in enumerate(rows[0]) if name not in WALL_CLOCK_COLUMNS]
+    return [[row[i] for i in keep] for row in rows]
 
 
 def _assert_same_model(path_a: Path, path_b: Path) -> None:

@@ -255,7 +255,8 @@ def aerial_spectrum(f_aerial: Tensor, l_B: int, n_t: int, method: str = "auto") 
             return AerialSpectra(x.reshape(*x.shape[:-3], c * l_B * l_B), g, c)
         n = g.fft_size
         spec = torch.fft.rfft2(x, s=(n, n))  # (..., c, n, n//2+1), zero-padded beyond the span
-        spec = spec.movedim(-3, -1).reshape(*x.shape[:-3], g.n_freq, c)
+        # Channels innermost and contiguous: each frequency's (aerials x c) block is a plain GEMM operand.
+        spec = spec.movedim(-3, -1).contiguous().reshape(*x.shape[:-3], g.n_freq, c)
         return AerialSpectra(spec, g, c)
 
 

@@ -192,7 +192,9 @@ def train(stage: str, config: dict, prepared: str | Path, benchmark: str, orient
         losses, recalls = (list(resumed_losses), list(resumed_recalls)) if start_batch else ([], [])
         bar = tqdm(loader, desc=f"{stage} epoch {epoch + 1}/{tcfg['epochs']}", leave=False,
                    disable=not dist_utils.is_main(), initial=start_batch, total=len(batches))
+        data_seconds, fetched = 0.0, time.time()
         for i, batch in enumerate(bar, start=start_batch):
+            data_seconds += time.time() - fetched  # waiting for the loader (decode, augment, collate)
             with autocast:
                 q, a = scorer.encode(batch, device)
                 loss = dist_utils.distributed_symmetric_infonce(
@@ -210,10 +212,12 @@ def train(stage: str, config: dict, prepared: str | Path, benchmark: str, orient
                                 sampler=sampler.state_dict(position=i + 1), epoch=epoch, step=i + 1,
                                 extra={"epoch": epoch, "batch": i + 1, "history": history,
                                        "losses": losses, "recalls": recalls, "config_hash": run_hash})
+            fetched = time.time()
         history = history + [{"epoch": epoch + 1, "loss": float(np.mean(losses)) if losses else float("nan"),
                               "lr": optimizer.param_groups[0]["lr"],
                               "in_batch_r1": float(np.mean(recalls)) if recalls else float("nan"),
-                              "seconds": round(time.time() - t0, 3)}]
+                              "seconds": round(time.time() - t0, 3),
+                              "data_seconds": round(data_seconds, 3)}]
         start_batch = 0
         if dist_utils.is_main():
             save_checkpoint(ckpt_dir / "last.pt", model=net, optimizer=optimizer, scheduler=scheduler,
