@@ -18,6 +18,7 @@ wildcard_constraints:
     orientation="known|unknown",
     stage="stage1|stage2",
     variant="[a-z0-9]+",
+    seed="[0-9]+",
 
 
 include: "workflow/rules/data.smk"

@@ -65,8 +65,10 @@ def _collect(args: argparse.Namespace, config: dict) -> None:
     from cbev.io import write_csv
     from cbev.report.results import read_results
 
-    write_csv(pd.concat([read_results(p) for p in args.inputs], ignore_index=True), args.out,
-              float_format="%.4f")
+    from cbev.report.results import aggregate_seeds
+
+    rows = pd.concat([read_results(p) for p in args.inputs], ignore_index=True)
+    write_csv(aggregate_seeds(rows), args.out, float_format="%.4f")
 
 
 @command("table5")

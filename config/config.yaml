@@ -3,7 +3,8 @@
 # config/paper.yaml (real datasets, the paper's sizes and hyperparameters).
 # Every key is validated against workflow/schemas/config.schema.yaml before any job runs.
 flavour: synthetic
-seed: 0
+seed: 0                 # data: validation split (the synthetic world has its own synthetic.seed)
+seeds: [0]              # each training and evaluation runs once per seed; tables show mean ± std
 device: auto            # auto | cpu | cuda
 data_dir: data          # generated data and prepared arrays live here
 

@@ -267,3 +267,35 @@ def test_snakemake_compare_fails_and_keeps_the_report(tmp_path):
     assert (tmp_path / "tables" / "compare.md").read_text().startswith(f"**{summary}")
     assert statuses(tmp_path / "tables" / "compare.csv")["vigor/cross/known/baseline/-/r5"] == "FAIL"
     assert (tmp_path / "logs" / "compare.log").read_text().startswith(summary)
+
+
+def test_seeds_are_aggregated_to_mean_and_std():
+    import pandas as pd
+
+    from cbev.report.results import RESULT_COLUMNS, aggregate_seeds
+
+    base = {c: "" for c in RESULT_COLUMNS}
+    rows = [{**base, "dataset": "vigor", "split": "same", "orientation": "known", "method": "cbev",
+             "metric": "r1", "value": v, "seed": s} for s, v in ((0, 10.0), (1, 12.0), (2, 14.0))]
+    out = aggregate_seeds(pd.DataFrame(rows))
+    assert len(out) == 1
+    assert out["value"].iloc[0] == 12.0 and out["value_std"].iloc[0] == 2.0 and out["n_seeds"].iloc[0] == 3
+    assert out["seed"].iloc[0] == "0,1,2"
+    single = pd.DataFrame(rows[:1])
+    assert aggregate_seeds(single).equals(single)
+
+
+def test_rendered_table_shows_mean_and_std_across_seeds():
+    import pandas as pd
+
+    from cbev.report.published import load_published
+    from cbev.report.results import RESULT_COLUMNS
+    from cbev.report.tables import render_table
+
+    base = {c: "" for c in RESULT_COLUMNS}
+    ours = pd.DataFrame([{**base, "dataset": "vigor", "split": "same", "orientation": "known",
+                          "method": "cbev", "metric": "r1", "value": 12.0, "value_std": 2.0, "n_seeds": 3,
+                          "data_source": "synthetic", "flavour": "synthetic_seeds"}])
+    markdown, latex = render_table(1, ours, load_published())
+    assert "12.00 ± 2.00" in markdown
+    assert r"12.00 $\pm$ 2.00" in latex

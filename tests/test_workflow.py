@@ -83,8 +83,15 @@ def test_stride_ablation_trains_only_stage2_vigor_models():
     proc = _snakemake(["-n", "--forceall", "--nolock", "ablation_stride", "--quiet", "rules"], REPO_ROOT)
     assert proc.returncode == 0
     out = _snakemake(["-n", "--forceall", "--nolock", "ablation_stride"], REPO_ROOT).stdout
-    trained = set(re.findall(r"results/models/([a-z]+-[a-z]+)/\w+/(stage\d)/(\w+)/model\.pt", out))
+    trained = set(re.findall(r"results/models/([a-z]+-[a-z]+)/\w+/(stage\d)/(\w+)/seed\d+/model\.pt", out))
     stage2_variants = {v for _, s, v in trained if s == "stage2"}
     assert {t for t, _, _ in trained} <= {"vigor-same", "vigor-cross"}
     assert stage2_variants == {"stride8", "stride16"}  # the default stride 4 is not trained again
     assert _planned_jobs("ablation_stride")["prepare_dataset"] == 1  # only VIGOR
+
+
+def test_seeds_flavour_runs_every_job_once_per_seed():
+    one = _planned_jobs("tables")
+    three = _planned_jobs("tables", extra=["--configfile", "config/synthetic_seeds.yaml"])
+    assert three["train"] == 3 * one["train"] and three["evaluate"] == 3 * one["evaluate"]
+    assert three["render_table"] == one["render_table"]  # one table each, mean ± std over the seeds

@@ -7,8 +7,8 @@ index (i, j) is the valid correlation offset (i + o, j + o) with o = (l_A - l_B 
 south, columns east. Scores are raw inner products of the masked template with the aerial map.
 
 All rotations are evaluated at once in the Fourier domain. Only the part of the aerial map that the kept
-offsets o .. o + n_t - 1 touch (n_t + l_B - 1 cells per axis) is transformed, zero-padded to the smallest
-5-smooth FFT size n that holds it, so circular correlation equals valid correlation there. Per frequency,
+offsets o .. o + n_t - 1 touch (n_t + l_B - 1 cells per axis) is transformed, and circular
+correlation of that size n equals valid correlation there. Per frequency,
 the channel contraction sum_c A_c conj(T_c) of all candidates and rotations is one complex GEMM
 (candidates x c) @ (c x n_theta). The kept n_t x n_t window is synthesised by two more complex GEMMs with
 partial inverse DFT matrices (rows, then the Hermitian half of the columns), which at these sizes beats
@@ -33,19 +33,6 @@ __all__ = [
     "correlate_pairwise", "correlate_candidates",
     "score_volume", "score_volume_pairwise", "score_volume_candidates",
 ]
-
-
-def _fast_len(n: int) -> int:
-    """Smallest integer >= n whose prime factors are 2, 3 and 5 (fast FFT lengths)."""
-    m = n
-    while True:
-        r = m
-        for p in (2, 3, 5):
-            while r % p == 0:
-                r //= p
-        if r == 1:
-            return m
-        m += 1
 
 
 @dataclass(frozen=True)
@@ -74,8 +61,9 @@ class MatchGeometry:
 
     @property
     def fft_size(self) -> int:
-        """FFT length per axis: the smallest fast length that holds `span` (no wrap-around in kept outputs)."""
-        return _fast_len(self.span)
+        """DFT length per axis: exactly `span`, the least with no wrap-around in the kept outputs (only the
+        aerial maps, once each, go through an FFT; every per-query transform is a GEMM, indifferent to length)."""
+        return self.span
 
     @property
     def n_freq(self) -> int:
@@ -271,11 +259,30 @@ def template_spectrum(f_bev: Tensor, mask: Tensor | None, n_theta: int, l_A: int
         if g.inner:
             flat = rot.permute(1, 2, 3, 4, 0).reshape(q, c * g.l_B * g.l_B, n_theta)
             return TemplateSpectra(flat, g, c, n_theta)
-        n = g.fft_size
-        # ihfft2 without scaling is the conjugate of rfft2 for real input: conj(T) in one transform.
-        spec = torch.fft.ihfft2(rot.permute(1, 2, 0, 3, 4), s=(n, n), norm="forward")  # (Q, c, n_theta, n, nx)
-        spec = spec.reshape(q, c * n_theta, g.n_freq).transpose(1, 2).contiguous()
+        # conj(rfft2) of the zero-padded templates as two complex GEMMs with (conjugate) DFT matrices, along
+        # x then y, so that the result lands in the (frequency, c, rotation) layout of the contraction
+        # (an FFT would need a transposing copy of its output, which costs more than these GEMMs).
+        l, cn = g.l_B, c * n_theta
+        ex, ey = _template_dft_matrices(g.fft_size, l, _complex_dtype(dtype), f_bev.device)
+        t = rot.permute(1, 3, 4, 2, 0).contiguous().to(ex.dtype).reshape(q, l, l, cn)  # (Q, y, x, c n_theta)
+        half = torch.matmul(ex, t)  # (Q, y, kx, c n_theta)
+        spec = torch.matmul(ey, half.reshape(q, l, -1))  # (Q, ky, kx c n_theta)
         return TemplateSpectra(spec.reshape(q, g.n_freq, c, n_theta), g, c, n_theta)
+
+
+def _complex_dtype(dtype: torch.dtype) -> torch.dtype:
+    return torch.complex128 if dtype == torch.float64 else torch.complex64
+
+
+@functools.lru_cache(maxsize=32)
+def _template_dft_matrices(n: int, l: int, dtype: torch.dtype, device: torch.device) -> tuple[Tensor, Tensor]:
+    """Conjugate DFT matrices of a length-l signal zero-padded to n: columns (n // 2 + 1, l) and rows (n, l)."""
+    x = torch.arange(l, dtype=torch.float64)
+    kx = torch.arange(n // 2 + 1, dtype=torch.float64)
+    ky = torch.arange(n, dtype=torch.float64)
+    ex = torch.exp(2j * math.pi * kx[:, None] * x[None, :] / n)
+    ey = torch.exp(2j * math.pi * ky[:, None] * x[None, :] / n)
+    return ex.to(dtype=dtype, device=device), ey.to(dtype=dtype, device=device)
 
 
 def _check_pair(aerial: AerialSpectra, template: TemplateSpectra) -> MatchGeometry:

@@ -43,3 +43,21 @@ def read_results(path: str | Path) -> pd.DataFrame:
                         key="value")
     frame["value"] = frame["value"].astype(float)
     return frame
+
+
+KEY_COLUMNS = ["dataset", "split", "orientation", "method", "variant", "metric"]
+
+
+def aggregate_seeds(frame: pd.DataFrame) -> pd.DataFrame:
+    """One row per cell: runs of several seeds become their mean, with `value_std` (sample standard
+    deviation) and `n_seeds`; a single-seed frame is returned unchanged."""
+    if frame["seed"].astype(str).nunique() <= 1:
+        return frame
+    protocol = [c for c in RESULT_COLUMNS if c not in KEY_COLUMNS + ["value", "seed", "config_hash"]]
+    groups = frame.groupby(KEY_COLUMNS + protocol, sort=False, dropna=False)
+    out = groups.agg(value=("value", "mean"), value_std=("value", "std"), n_seeds=("value", "size"),
+                     seed=("seed", lambda s: ",".join(str(v) for v in sorted(set(s)))),
+                     config_hash=("config_hash", "first")).reset_index()
+    out["value"] = out["value"].round(4)
+    out["value_std"] = out["value_std"].round(4)
+    return out[RESULT_COLUMNS + ["value_std", "n_seeds"]]

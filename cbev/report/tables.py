@@ -32,7 +32,7 @@ LEGEND = ("(paper): the paper's numbers for its own method or data; (ours, measu
 
 _TEX = {"\\": r"\textbackslash{}", "%": r"\%", "&": r"\&", "_": r"\_", "#": r"\#",
         "$": r"\$", "{": r"\{", "}": r"\}", "†": r"$^\dagger$", "→": r"$\rightarrow$",
-        "°": r"$^\circ$"}
+        "°": r"$^\circ$", "±": r"$\pm$"}
 
 Key = tuple[str, ...]
 
@@ -64,6 +64,7 @@ class _Line:
     group: int
     block: int
     indent: bool
+    stds: list[float | None] | None = None  # across seeds, shown as "mean ± std"
 
 
 def _published_map(published: pd.DataFrame, number: int) -> dict[Key, float]:
@@ -100,9 +101,27 @@ def _ours_value(found: dict[Key, list[float]], key: dict[str, str], variants: tu
     return None
 
 
+def _std_map(ours: pd.DataFrame | None) -> dict[Key, float]:
+    """Standard deviation across seeds of each of our cells (rows aggregated by `cbev collect`)."""
+    if ours is None or "value_std" not in ours:
+        return {}
+    std = pd.to_numeric(ours["value_std"], errors="coerce")
+    keys = ours.loc[:, list(CELL_FIELDS)].astype(object).fillna("").astype(str).itertuples(index=False, name=None)
+    return {k: float(v) for k, v in zip(keys, std) if not math.isnan(v)}
+
+
+def _ours_std(stds: dict[Key, float], key: dict[str, str], variants: tuple[str, ...]) -> float | None:
+    for variant in variants:
+        lookup = tuple(variant if name == "variant" else key[name] for name in CELL_FIELDS)
+        if lookup in stds:
+            return stds[lookup]
+    return None
+
+
 def _layout(spec: TableSpec, ours: pd.DataFrame | None, published: pd.DataFrame) -> list[_Line]:
     pub = _published_map(published, spec.number)
     found = None if ours is None else _ours_map(ours)
+    stds = _std_map(ours)
     lines: list[_Line] = []
     for gi, group in enumerate(spec.groups):
         if group.label:
@@ -116,14 +135,18 @@ def _layout(spec: TableSpec, ours: pd.DataFrame | None, published: pd.DataFrame)
             elif row.own:
                 lines.append(_Line(row.label + PAPER_SUFFIX, paper, gi, row.block, indent))
                 measured = [_ours_value(found, k, row.accepted_variants) for k in keys]
-                lines.append(_Line(row.label + _ours_suffix(ours), measured, gi, row.block, indent))
+                spread = [_ours_std(stds, k, row.accepted_variants) for k in keys] if stds else None
+                lines.append(_Line(row.label + _ours_suffix(ours), measured, gi, row.block, indent, spread))
             else:
                 lines.append(_Line(row.label + PUBLISHED_SUFFIX, paper, gi, row.block, indent))
     return lines
 
 
-def _format(value: float | None, column: Column) -> str:
-    return MISSING if value is None else f"{value:.{column.metric.decimals}f}"
+def _format(value: float | None, column: Column, std: float | None = None) -> str:
+    if value is None:
+        return MISSING
+    text = f"{value:.{column.metric.decimals}f}"
+    return text if std is None else f"{text} ± {std:.{column.metric.decimals}f}"
 
 
 def _bold_mask(spec: TableSpec, lines: list[_Line]) -> list[list[bool]]:
@@ -172,7 +195,8 @@ def _markdown(spec: TableSpec, lines: list[_Line], bold: list[list[bool]], ours)
         if line.values is None:
             body.append([f"**{_md(line.label)}**"] + [""] * len(spec.columns))
             continue
-        cells = [_format(v, c) for v, c in zip(line.values, spec.columns)]
+        cells = [_format(v, c, sd) for v, c, sd in zip(line.values, spec.columns,
+                                                        line.stds or [None] * len(spec.columns))]
         body.append([_md(line.label)] + [f"**{s}**" if m else s for s, m in zip(cells, marks)])
     table = tabulate(body, headers=headers, tablefmt="github", disable_numparse=True,
                      colalign=("left",) + ("right",) * len(spec.columns))
@@ -221,7 +245,8 @@ def _latex(spec: TableSpec, lines: list[_Line], bold: list[list[bool]], ours) ->
         if line.values is None:
             out.append(rf"\multicolumn{{{n + 1}}}{{l}}{{\textbf{{{_tex(line.label)}}}}} \\")
             continue
-        cells = [_format(v, c) for v, c in zip(line.values, spec.columns)]
+        cells = [_format(v, c, sd) for v, c, sd in zip(line.values, spec.columns,
+                                                        line.stds or [None] * len(spec.columns))]
         cells = [rf"\textbf{{{s}}}" if m else s for s, m in zip(cells, marks)]
         label = (r"\quad " if line.indent else "") + _tex(line.label)
         out.append(" & ".join([label] + cells) + r" \\")

@@ -56,18 +56,23 @@ def prepared_inputs(name):
     ]
 
 
-def model_path(train, orientation, stage, variant):
-    """Stage-1 models exist only as default and metric19; other variants share the default's."""
+SEEDS = [int(s) for s in config["seeds"]]
+
+
+def model_path(train, orientation, stage, variant, seed=None):
+    """Stage-1 models exist only as default and metric19; other variants share the default's.
+    Figures (seed None) use the first seed's models."""
     if stage == "stage1" and variant != "metric19":
         variant = "default"
-    return f"results/models/{train}/{orientation}/{stage}/{variant}/model.pt"
+    seed = SEEDS[0] if seed is None else seed
+    return f"results/models/{train}/{orientation}/{stage}/{variant}/seed{seed}/model.pt"
 
 
 def mining_model(wildcards):
     """Stage 2 mines its hard negatives with the matching stage-1 model."""
     if wildcards.stage != "stage2":
         return []
-    return model_path(wildcards.train, wildcards.orientation, "stage1", wildcards.variant)
+    return model_path(wildcards.train, wildcards.orientation, "stage1", wildcards.variant, wildcards.seed)
 
 
 def stage2_model(wildcards):
@@ -75,12 +80,13 @@ def stage2_model(wildcards):
                 & (EVALS.orientation == wildcards.orientation) & (EVALS.variant == wildcards.variant)]
     if len(job) and not job.stage2.any():
         return []
-    return model_path(wildcards.train, wildcards.orientation, "stage2", wildcards.variant)
+    return model_path(wildcards.train, wildcards.orientation, "stage2", wildcards.variant, wildcards.seed)
 
 
-def variant_config_json(variant, stage):
-    """The sections training and evaluation read, with the variant's overlay applied."""
+def variant_config_json(variant, stage, seed):
+    """The sections training and evaluation read, with the variant's overlay and the run's seed."""
     merged = deep_merge(config, variant_overlay(config, variant, stage))
+    merged["seed"] = int(seed)
     keys = ("flavour", "seed", "device", "datasets", "protocol", "model", "train", "eval", "prepare")
     return json.dumps({k: merged[k] for k in keys}, sort_keys=True, separators=(",", ":"))
 
@@ -92,12 +98,13 @@ def result_labels(train, test):
     return f"--label-dataset {shlex.quote(dataset)} --label-split {te[1]}"
 
 
-def eval_csv(job):
-    return f"results/eval/{job.test}/{job.orientation}/{job.train}/{job.variant}.csv"
+def eval_csvs(job):
+    """One result CSV per seed of an evaluation job."""
+    return [f"results/eval/{job.test}/{job.orientation}/{job.train}/{job.variant}/seed{s}.csv" for s in SEEDS]
 
 
 def table_eval_csvs(number):
-    return [eval_csv(job) for job in table_evaluations(config, number).itertuples()]
+    return [p for job in table_evaluations(config, number).itertuples() for p in eval_csvs(job)]
 
 
 TRAINS = training_jobs(config)

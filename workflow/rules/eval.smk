@@ -4,10 +4,10 @@
 rule evaluate:
     input:
         prepared=lambda wc: prepared_inputs(split_setting(wc.test)[0]),
-        stage1=lambda wc: model_path(wc.train, wc.orientation, "stage1", wc.variant),
+        stage1=lambda wc: model_path(wc.train, wc.orientation, "stage1", wc.variant, wc.seed),
         stage2=stage2_model,
     output:
-        "results/eval/{test}/{orientation}/{train}/{variant}.csv",
+        "results/eval/{test}/{orientation}/{train}/{variant}/seed{seed}.csv",
     params:
         prepared=lambda wc: f"{PREPARED}/{split_setting(wc.test)[0]}",
         benchmark=lambda wc: split_setting(wc.test)[1],
@@ -15,16 +15,16 @@ rule evaluate:
         aerial=lambda wc: aerial_arrays(wc.variant),
         variant=lambda wc: "" if wc.variant == "default" else wc.variant,
         stage2=lambda wc, input: f"--stage2 {input.stage2}" if input.stage2 else "",
-        cfg=lambda wc: variant_config_json(wc.variant, "stage2"),
+        cfg=lambda wc: variant_config_json(wc.variant, "stage2", wc.seed),
     threads: 1
     resources:
         gpu=1,
         mem_mb=16000,
         runtime=240,
     log:
-        "logs/eval/{test}_{orientation}_{train}_{variant}.log",
+        "logs/eval/{test}_{orientation}_{train}_{variant}_seed{seed}.log",
     benchmark:
-        "results/benchmarks/eval_{test}_{orientation}_{train}_{variant}.tsv"
+        "results/benchmarks/eval_{test}_{orientation}_{train}_{variant}_seed{seed}.tsv"
     conda:
         ENV
     shell:

@@ -95,12 +95,12 @@ rule table7:
 
 rule ablation_stride:
     input:
-        [eval_csv(j) for j in EVALS[EVALS.table == 3].itertuples()],
+        [p for j in EVALS[EVALS.table == 3].itertuples() for p in eval_csvs(j)],
 
 
 rule ablation_prior:
     input:
-        [eval_csv(j) for j in table_evaluations(config, 3)[lambda d: d.variant == "default"].itertuples()],
+        [p for j in table_evaluations(config, 3)[lambda d: d.variant == "default"].itertuples() for p in eval_csvs(j)],
 
 
 rule ablation_k:
@@ -110,12 +110,12 @@ rule ablation_k:
 
 rule ablation_boundary:
     input:
-        [eval_csv(j) for j in EVALS[EVALS.table == 7].itertuples()],
+        [p for j in EVALS[EVALS.table == 7].itertuples() for p in eval_csvs(j)],
 
 
 rule ablation_pixel_size:
     input:
-        [eval_csv(j) for j in EVALS[EVALS.table == 6].itertuples()],
+        [p for j in EVALS[EVALS.table == 6].itertuples() for p in eval_csvs(j)],
 
 
 rule figures:

@@ -6,15 +6,15 @@ rule train:
         prepared=lambda wc: prepared_inputs(split_setting(wc.train)[0]),
         mining=mining_model,
     output:
-        model="results/models/{train}/{orientation}/{stage}/{variant}/model.pt",
-        log_csv="results/models/{train}/{orientation}/{stage}/{variant}/log.csv",
+        model="results/models/{train}/{orientation}/{stage}/{variant}/seed{seed}/model.pt",
+        log_csv="results/models/{train}/{orientation}/{stage}/{variant}/seed{seed}/log.csv",
     params:
         prepared=lambda wc: f"{PREPARED}/{split_setting(wc.train)[0]}",
         benchmark=lambda wc: split_setting(wc.train)[1],
         out=lambda wc, output: str(Path(output.model).parent),
         aerial=lambda wc: aerial_arrays(wc.variant)[0 if wc.stage == "stage1" else 1],
         mining=lambda wc, input: f"--mining-model {input.mining}" if input.mining else "",
-        cfg=lambda wc: variant_config_json(wc.variant, wc.stage),
+        cfg=lambda wc: variant_config_json(wc.variant, wc.stage, wc.seed),
         launcher=config["train"]["launcher"],
     threads: 1
     resources:
@@ -22,9 +22,9 @@ rule train:
         mem_mb=16000,
         runtime=1440,
     log:
-        "logs/train/{train}_{orientation}_{stage}_{variant}.log",
+        "logs/train/{train}_{orientation}_{stage}_{variant}_seed{seed}.log",
     benchmark:
-        "results/benchmarks/train_{train}_{orientation}_{stage}_{variant}.tsv"
+        "results/benchmarks/train_{train}_{orientation}_{stage}_{variant}_seed{seed}.tsv"
     conda:
         ENV
     shell:

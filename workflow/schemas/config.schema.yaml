@@ -42,11 +42,12 @@ $defs:
       temperature: {type: number, exclusiveMinimum: 0, description: stage 1 only}
       min_distance_m: {type: number, minimum: 0}
       checkpoint_every: {$ref: "#/$defs/posint"}
-required: [flavour, seed, device, data_dir, datasets, synthetic, prepare, protocol, model, train, eval,
+required: [flavour, seed, seeds, device, data_dir, datasets, synthetic, prepare, protocol, model, train, eval,
            compare]
 properties:
   flavour: {type: string, enum: [synthetic, smoke, paper, synthetic_seeds]}
   seed: {type: integer, minimum: 0}
+  seeds: {type: array, items: {type: integer, minimum: 0}, minItems: 1, uniqueItems: true}
   device: {type: string, enum: [auto, cpu, cuda]}
   data_dir: {type: string}
   datasets:
