@@ -7,13 +7,15 @@ index (i, j) is the valid correlation offset (i + o, j + o) with o = (l_A - l_B 
 south, columns east. Scores are raw inner products of the masked template with the aerial map.
 
 All rotations are evaluated at once in the Fourier domain. Only the part of the aerial map that the kept
-offsets o .. o + n_t - 1 touch (n_t + l_B - 1 cells per axis) is transformed, and circular
-correlation of that size n equals valid correlation there. Per frequency,
+offsets o .. o + n_t - 1 touch (n_t + l_B - 1 cells per axis) is transformed, zero-padded to the smallest
+5-smooth FFT size n that holds it, so circular correlation equals valid correlation there. Per frequency,
 the channel contraction sum_c A_c conj(T_c) of all candidates and rotations is one complex GEMM
 (candidates x c) @ (c x n_theta). The kept n_t x n_t window is synthesised by two more complex GEMMs with
 partial inverse DFT matrices (rows, then the Hermitian half of the columns), which at these sizes beats
-inverse FFTs of the whole n x n map. When n_t == 1 a single offset is scored without any transform: one
-GEMM of flattened maps.
+inverse FFTs of the whole n x n map; the templates are transformed by GEMMs as well, straight into the
+contraction's layout. When n_t == 1 a single offset is scored without any transform: one GEMM of
+flattened maps.
+
 Callers that score one aerial against many queries precompute `aerial_spectrum` once per aerial and
 `template_spectrum` once per query, then call `correlate_pairwise` or `correlate_candidates`.
 """
@@ -33,6 +35,19 @@ __all__ = [
     "correlate_pairwise", "correlate_candidates",
     "score_volume", "score_volume_pairwise", "score_volume_candidates",
 ]
+
+
+def _fast_len(n: int) -> int:
+    """Smallest integer >= n whose prime factors are 2, 3 and 5 (fast FFT lengths)."""
+    m = n
+    while True:
+        r = m
+        for p in (2, 3, 5):
+            while r % p == 0:
+                r //= p
+        if r == 1:
+            return m
+        m += 1
 
 
 @dataclass(frozen=True)
@@ -61,9 +76,9 @@ class MatchGeometry:
 
     @property
     def fft_size(self) -> int:
-        """DFT length per axis: exactly `span`, the least with no wrap-around in the kept outputs (only the
-        aerial maps, once each, go through an FFT; every per-query transform is a GEMM, indifferent to length)."""
-        return self.span
+        """DFT length per axis: the smallest 5-smooth length that holds `span` (no wrap-around in the kept
+        outputs); 5-smooth keeps the aerial FFT fast and the GEMM shapes regular (48 rather than 46 at VIGOR size)."""
+        return _fast_len(self.span)
 
     @property
     def n_freq(self) -> int:

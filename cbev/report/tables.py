@@ -245,8 +245,8 @@ def _latex(spec: TableSpec, lines: list[_Line], bold: list[list[bool]], ours) ->
         if line.values is None:
             out.append(rf"\multicolumn{{{n + 1}}}{{l}}{{\textbf{{{_tex(line.label)}}}}} \\")
             continue
-        cells = [_format(v, c, sd) for v, c, sd in zip(line.values, spec.columns,
-                                                        line.stds or [None] * len(spec.columns))]
+        cells = [_tex(_format(v, c, sd)) for v, c, sd in zip(line.values, spec.columns,
+                                                              line.stds or [None] * len(spec.columns))]
         cells = [rf"\textbf{{{s}}}" if m else s for s, m in zip(cells, marks)]
         label = (r"\quad " if line.indent else "") + _tex(line.label)
         out.append(" & ".join([label] + cells) + r" \\")
