@@ -85,11 +85,17 @@ def _table5(args: argparse.Namespace, config: dict) -> None:
 def _render_table(args: argparse.Namespace, config: dict) -> None:
     import pandas as pd
 
+    from cbev.io import write_text
     from cbev.report.published import load_published
-    from cbev.report.tables import write_table
+    from cbev.report.results import read_results
+    from cbev.report.tables import render_compare, write_table
 
-    ours = pd.concat([pd.read_csv(p, keep_default_na=False) for p in args.results]) if args.results else None
-    write_table(args.number, ours, load_published(), Path(args.out_dir))
+    ours = pd.concat([read_results(p) for p in args.results]) if args.results else None
+    published = load_published()
+    write_table(args.number, ours, published, Path(args.out_dir))
+    # The compare form: ours, the paper's, and the difference, for the paper's own rows.
+    markdown, _ = render_compare(args.number, ours, published)
+    write_text(Path(args.out_dir) / f"table{args.number}_compare.md", markdown)
 
 
 @command("sample-figure")

@@ -25,6 +25,7 @@ rule render_table:
     output:
         md=report("tables/table{number}.md", category="Tables"),
         tex="tables/table{number}.tex",
+        compare=report("tables/table{number}_compare.md", category="Tables vs paper"),
     log:
         "logs/render_table{number}.log",
     conda:
