@@ -31,11 +31,11 @@ import re
 import statistics
 import sys
 import time
-from contextlib import nullcontext
+from contextlib import contextmanager, nullcontext
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from types import ModuleType
-from typing import Callable
+from typing import Callable, Iterator
 
 import pandas as pd
 import torch
@@ -201,6 +201,22 @@ def time_alternating(fns: dict[str, Callable[[], object]], repeat: int, device: 
     return times
 
 
+@contextmanager
+def _inference() -> Iterator[None]:
+    """torch.inference_mode, then the models' cached grids and DFT matrices are dropped: tensors made in
+    inference mode cannot be saved for backward, and a later training step would reuse them."""
+    from cbev.models import bev_projection, matching
+
+    try:
+        with torch.inference_mode():
+            yield
+    finally:
+        for module in (bev_projection, matching):
+            for value in vars(module).values():
+                if callable(getattr(value, "cache_clear", None)):
+                    value.cache_clear()
+
+
 def _median(values: list[float]) -> float:
     return statistics.median(values) if values else float("nan")
 
@@ -237,7 +253,7 @@ def measure_encoders(model_cfg: dict, aerial_px: int, pano_hw: tuple[int, int], 
     aerial = torch.randn(batch, 3, aerial_px, aerial_px, generator=g).to(device)
     pano = torch.randn(batch, 3, *pano_hw, generator=g).to(device)
     amp = torch.autocast(device.type, dtype=autocast_dtype) if autocast_dtype is not None else nullcontext()
-    with torch.inference_mode(), amp:
+    with _inference(), amp:
         f_a = model.encode_aerial(aerial)
         f_b, _ = model.encode_pano(pano)
         times = time_alternating({"F_A": lambda: model.encode_aerial(aerial),
@@ -271,7 +287,7 @@ def time_matching(case, k: int, database: int, repeat: int, seed: int,
         o = geom.offset
         return full[..., o:o + n_t, o:o + n_t][None]
 
-    with torch.inference_mode():
+    with _inference():
         spectra = aerial_spectrum(f_aerial, l_b, n_t)
         fns = {"fft": lambda: correlate_candidates(spectra, template_spectrum(f_bev, mask, n_theta, l_a, n_t),
                                                    index=idx),

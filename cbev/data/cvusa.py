@@ -7,7 +7,7 @@ import numpy as np
 import pandas as pd
 
 from cbev import geo
-from cbev.data.index import DatasetIndex
+from cbev.data.index import DatasetIndex, read_text_lines
 from cbev.errors import DataError
 
 ZOOM = 19
@@ -15,15 +15,6 @@ NATIVE_PX = 750
 SPLIT_FILES = {"train": "splits/train-19zl.csv", "test": "splits/val-19zl.csv"}
 LOCATIONS_FILE = "split_locations/all.csv"
 N_SPLIT_COLUMNS = 3  # aerial, panorama, annotation
-
-
-def _read_lines(path: Path, what: str) -> list[str]:
-    try:
-        return path.read_text(encoding="utf-8").splitlines()
-    except FileNotFoundError:
-        raise DataError(f"{what} not found", path=path) from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise DataError(f"cannot read {what}: {exc}", path=path) from None
 
 
 def _image_id(rel_path: str, path: Path, line: int) -> int:
@@ -37,7 +28,7 @@ def read_split(path: str | Path) -> pd.DataFrame:
     """Rows of a split CSV: aerial, panorama (paths relative to the root), id, line (1-based)."""
     path = Path(path)
     rows = []
-    for line, text in enumerate(_read_lines(path, "CVUSA split file"), start=1):
+    for line, text in enumerate(read_text_lines(path, "CVUSA split file"), start=1):
         if not text.strip():
             continue
         cols = [c.strip() for c in text.split(",")]
@@ -68,7 +59,7 @@ def read_locations(path: str | Path) -> np.ndarray:
     bad = np.flatnonzero(~np.isfinite(values).all(axis=1))
     if bad.size:
         # Blank lines are skipped by the reader, so map the row back to its line in the file.
-        lines = [i for i, t in enumerate(_read_lines(path, "CVUSA GPS table"), start=1) if t.strip()]
+        lines = [i for i, t in enumerate(read_text_lines(path, "CVUSA GPS table"), start=1) if t.strip()]
         raise DataError(f"GPS row {table.iloc[bad[0], :4].tolist()} is not four numbers", path=path,
                         line=lines[bad[0]])
     return values

@@ -68,3 +68,13 @@ def validate_index(index: DatasetIndex) -> None:
         if odd:
             raise DataError(f"{col} holds {odd}, expected one of {SPLIT_VALUES}", path=index.root,
                             key=f"queries.{col}")
+
+
+def read_text_lines(path: Path, what: str) -> list[str]:
+    """The lines of a label or split file; a missing or unreadable file is a DataError naming it."""
+    try:
+        return path.read_text(encoding="utf-8").splitlines()
+    except FileNotFoundError:
+        raise DataError(f"{what} not found", path=path) from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise DataError(f"cannot read {what}: {exc}", path=path) from None

@@ -14,7 +14,7 @@ import numpy as np
 import pandas as pd
 
 from cbev import geo
-from cbev.data.index import DatasetIndex
+from cbev.data.index import DatasetIndex, read_text_lines
 from cbev.errors import ConfigError, DataError
 
 CITIES = ("Chicago", "NewYork", "SanFrancisco", "Seattle")
@@ -65,15 +65,6 @@ class LabelTable:
 
     def __len__(self) -> int:
         return len(self.panorama)
-
-
-def _read_lines(path: Path, what: str) -> list[str]:
-    try:
-        return path.read_text(encoding="utf-8").splitlines()
-    except FileNotFoundError:
-        raise DataError(f"{what} not found", path=path) from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise DataError(f"cannot read {what}: {exc}", path=path) from None
 
 
 def _to_float(tokens: np.ndarray, path: Path, lines: np.ndarray, what: str) -> np.ndarray:
@@ -134,7 +125,7 @@ def parse_aerial_names(names: Sequence[str], path: Path | None = None,
 def parse_label_file(path: str | Path) -> LabelTable:
     """Read a VIGOR label file into arrays; a malformed line raises DataError(file, line)."""
     path = Path(path)
-    raw = _read_lines(path, "VIGOR label file")
+    raw = read_text_lines(path, "VIGOR label file")
     numbered = [(i, line.split()) for i, line in enumerate(raw, start=1) if line.strip()]
     for i, tokens in numbered:
         if len(tokens) != N_TOKENS:
@@ -169,12 +160,12 @@ def read_labels(path: str | Path) -> list[PanoramaLabel]:
 def read_satellite_list(path: str | Path) -> list[str]:
     """Aerial file names of a city's satellite_list.txt, in file order (blank lines ignored)."""
     path = Path(path)
-    names = [line.strip() for line in _read_lines(path, "VIGOR satellite list")]
+    names = [line.strip() for line in read_text_lines(path, "VIGOR satellite list")]
     return [n for n in names if n]
 
 
 def _satellite_list_with_lines(path: Path) -> tuple[np.ndarray, np.ndarray]:
-    raw = _read_lines(path, "VIGOR satellite list")
+    raw = read_text_lines(path, "VIGOR satellite list")
     pairs = [(i, s.strip()) for i, s in enumerate(raw, start=1) if s.strip()]
     return (np.array([n for _, n in pairs], dtype=str),
             np.array([i for i, _ in pairs], dtype=np.int64))

@@ -176,7 +176,7 @@ def _rotate_stacked(f_bev: Tensor, mask: Tensor | None, n_theta: int) -> Tensor:
     if l == 1:
         return stacked[None].expand(n_theta, b, c + 1, 1, 1)
     # Sampled in float64 (small maps): grid_sample's coordinate unnormalisation then rounds far below
-    # float32 resolution, so quarter turns reproduce torch.rot90 exactly in float32.
+    # float32 resolution, so quarter turns reproduce torch.rot90 to about 1e-15.
     grid = _rotation_grid(l, n_theta, torch.float64, f_bev.device)
     # Batch the rotations on grid_sample's N axis and the maps on its channel axis (no copies of the input).
     inp = stacked.to(torch.float64).reshape(1, b * (c + 1), l, l).expand(n_theta, -1, -1, -1)
@@ -195,6 +195,14 @@ def rotate_templates(f_bev: Tensor, mask: Tensor | None, n_theta: int) -> tuple[
     out = _rotate_stacked(f_bev, mask, n_theta).transpose(0, 1)
     c = f_bev.shape[1]
     return out[:, :, :c], out[:, :, c:]
+
+
+def _take(data: Tensor, index: Tensor | slice | int) -> Tensor:
+    """data[index] along dim 0; integer index tensors go through index_select (a row memcpy, about twice as
+    fast as advanced indexing here)."""
+    if isinstance(index, Tensor) and not index.is_floating_point() and index.dtype != torch.bool:
+        return torch.index_select(data, 0, index.reshape(-1)).reshape(*index.shape, *data.shape[1:])
+    return data[index]
 
 
 @dataclass
@@ -221,7 +229,7 @@ class AerialSpectra:
         """Select aerials along the leading dim (an index tensor (Q, K) gathers each query's candidates)."""
         if len(self.batch_shape) < 1:
             raise IndexError("AerialSpectra without batch dims cannot be indexed")
-        return AerialSpectra(self.data[index], self.geometry, self.channels)
+        return AerialSpectra(_take(self.data, index), self.geometry, self.channels)
 
     def to(self, *args: object, **kwargs: object) -> "AerialSpectra":
         return AerialSpectra(self.data.to(*args, **kwargs), self.geometry, self.channels)
@@ -398,7 +406,7 @@ def correlate_candidates(aerial: AerialSpectra, template: TemplateSpectra, index
         k = aerial.batch_shape[1]
 
     def block(i: int, j: int) -> Tensor:
-        return aerial.data[index[:, i:j]] if index is not None else aerial.data[:, i:j]
+        return _take(aerial.data, index[:, i:j]) if index is not None else aerial.data[:, i:j]
 
     with _full_precision(aerial.data.device):
         if g.inner:
