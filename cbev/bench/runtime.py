@@ -24,7 +24,6 @@ mean much. `rule_wall_times` adds the default run's per-rule wall times from Sna
 from __future__ import annotations
 
 import importlib.util
-import math
 import os
 import platform
 import re
@@ -45,7 +44,7 @@ from tabulate import tabulate
 from cbev.config import REPO_ROOT, load_config
 from cbev.errors import DataError
 from cbev.eval.retrieval import DEFAULT_MEMORY_BUDGET, choose_chunks, retrieve
-from cbev.io import write_csv, write_text
+from cbev.io import write_csv
 from cbev.models.matching import aerial_spectrum, correlate_candidates, match_geometry, rotate_templates, \
     template_spectrum
 
@@ -166,7 +165,9 @@ def machine_info(device: str | torch.device) -> dict[str, str]:
     except OSError:
         pass
     info = {"cpu": cpu, "cpu_cores": str(os.cpu_count()), "torch_threads": str(torch.get_num_threads()),
-            "torch": torch.__version__, "python": platform.python_version(), "device": device.type}
+            "torch": torch.__version__, "python": platform.python_version(), "device": device.type,
+            "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", ""),
+            "OMP_WAIT_POLICY": os.environ.get("OMP_WAIT_POLICY", "")}
     if device.type == "cuda":
         info["gpu"] = torch.cuda.get_device_name(device)
         info["cuda"] = str(torch.version.cuda)
@@ -396,7 +397,8 @@ def train_step_seconds(stage: str, config: dict, aerial_px: int, pano_hw: tuple[
 
 # -------------------------------------------------------------------------------------------- estimate
 def matching_ops_per_km2(k: int = 100, n_refs: int = VIGOR_REFS, region_m: float = SEARCH_REGION_M) -> float:
-    """Reranking matchings per km^2: (1000 m / region)^2 references cover it, each a candidate k / n_refs of the time."""
+    """Reranking matchings per km^2: (1000 m / region)^2 references cover it, each one of a query's k
+    candidates k / n_refs of the time."""
     return (1000.0 / region_m) ** 2 * k / n_refs
 
 
@@ -432,8 +434,9 @@ def _template_regex(template: str) -> re.Pattern:
     return re.compile("".join(parts))
 
 
-def benchmark_templates(rules_dir: str | Path) -> list[tuple[str, re.Pattern, int]]:
-    """(rule, regex of its benchmark file name, literal characters) of every rule with a benchmark: in rules_dir/*.smk."""
+def benchmark_templates(rules_dir: str | Path) -> list[tuple[str, re.Pattern, str]]:
+    """(rule, regex of its benchmark file name, literal text before the first wildcard) of every rule
+    with a benchmark: in rules_dir/*.smk."""
     out = []
     for path in sorted(Path(rules_dir).glob("*.smk")):
         text = path.read_text(encoding="utf-8")
@@ -442,14 +445,20 @@ def benchmark_templates(rules_dir: str | Path) -> list[tuple[str, re.Pattern, in
             end = starts[i + 1].start() if i + 1 < len(starts) else len(text)
             found = _BENCHMARK.search(text, m.end(), end)
             if found:
-                name = Path(found.group(1)).name
-                out.append((m.group(1), _template_regex(name), len(_WILDCARD.sub("", name))))
+                name = Path(found.group(1)).name.replace("{{", "{").replace("}}", "}")
+                wildcard = _WILDCARD.search(name)
+                out.append((m.group(1), _template_regex(name), name[:wildcard.start()] if wildcard else name))
     return out
 
 
-def _rule_of(filename: str, templates: list[tuple[str, re.Pattern, int]]) -> str:
-    matches = [(literal, rule) for rule, regex, literal in templates if regex.fullmatch(filename)]
-    return max(matches)[1] if matches else Path(filename).stem  # the most specific pattern wins
+def _rule_of(filename: str, templates: list[tuple[str, re.Pattern, str]]) -> str:
+    """The rule whose benchmark pattern matches `filename` (the longest literal prefix wins); files written
+    under an earlier pattern of a rule (other wildcards) go by that prefix; else the file's stem."""
+    full = [(len(prefix), rule) for rule, regex, prefix in templates if regex.fullmatch(filename)]
+    if full:
+        return max(full)[1]
+    prefix = [(len(p), rule) for rule, _regex, p in templates if p and filename.startswith(p)]
+    return max(prefix)[1] if prefix else Path(filename).stem
 
 
 def rule_wall_times(bench_dir: str | Path, rules_dir: str | Path = REPO_ROOT / "workflow" / "rules",
@@ -572,7 +581,8 @@ def run(settings: Settings, progress: Callable[[str], None] | None = None) -> Re
             _row("matching", f"{label} fft", ms["fft"], "ms/candidate", dev, paper,
                  f"{geometry}; runs {_runs(times['fft'], 1e3 / k)}"),
             _row("matching", f"{label} direct", ms["direct"], "ms/candidate", dev, None,
-                 f"F.conv2d with {case.n_theta} rotated templates; runs {_runs(times['direct'], 1e3 / k)}"),
+                 f"F.conv2d with the n_theta = {case.n_theta} rotated templates; "
+                 f"runs {_runs(times['direct'], 1e3 / k)}"),
             _row("matching", f"{label} floor", floor_ms, "ms/candidate", dev, None,
                  f"{floor / 1e6:.4g} MFLOP at the GEMM rate"),
             _row("matching", f"{label} fft/direct", ms["fft"] / ms["direct"], "ratio", dev, None, "same run"),
@@ -651,8 +661,8 @@ def write_results(results: Results, out_dir: str | Path) -> list[Path]:
     """runtime.csv, matching.csv and machine.csv in out_dir (each written atomically)."""
     out_dir = Path(out_dir)
     paths = [out_dir / "runtime.csv", out_dir / "matching.csv", out_dir / "machine.csv"]
-    write_csv(results.runtime, paths[0], float_format="%.6g")
-    write_csv(results.matching, paths[1], float_format="%.6g")
+    write_csv(results.runtime, paths[0])
+    write_csv(results.matching, paths[1])
     write_csv(pd.DataFrame(sorted(results.machine.items()), columns=["key", "value"]), paths[2])
     return paths
 
@@ -681,15 +691,12 @@ def _num(value: float, fmt: str = ".4g") -> str:
 
 
 def _flop_table(matching: pd.DataFrame) -> str:
-    rows = []
+    rows, nan, methods = [], float("nan"), ("floor", "fft", "direct")
     for case, part in matching.groupby("case", sort=False):
         by = part.set_index("method")
-        get = lambda m, col: by[col].get(m, float("nan"))  # noqa: E731
-        rows.append([case, _num(get("floor", "gflop_per_candidate") * 1e3), _num(get("fft", "gflop_per_candidate") * 1e3),
-                     _num(get("direct", "gflop_per_candidate") * 1e3), _num(get("floor", "ms_per_candidate")),
-                     _num(get("fft", "ms_per_candidate")), _num(get("direct", "ms_per_candidate")),
-                     _num(get("fft", "ms_per_candidate") / get("floor", "ms_per_candidate"), ".3g"),
-                     _num(get("fft", "ms_per_candidate") / get("direct", "ms_per_candidate"), ".3g")])
+        floor, fft, direct = (by["ms_per_candidate"].get(m, nan) for m in methods)
+        rows.append([case, *(_num(by["gflop_per_candidate"].get(m, nan) * 1e3) for m in methods),
+                     _num(floor), _num(fft), _num(direct), _num(fft / floor, ".3g"), _num(fft / direct, ".3g")])
     return tabulate(rows, headers=["case", "floor MFLOP", "fft executed MFLOP", "direct MFLOP", "floor ms",
                                    "fft ms", "direct ms", "fft/floor", "fft/direct"],
                     tablefmt="github", disable_numparse=True)
