@@ -9,10 +9,11 @@ from cbev.config import REPO_ROOT, load_config
 from cbev.errors import ConfigError
 
 
-@pytest.mark.parametrize("overlay", [[], ["config/smoke.yaml"], ["config/paper.yaml"]])
+@pytest.mark.parametrize("overlay", sorted(p.name for p in (REPO_ROOT / "config").glob("*.yaml")))
 def test_shipped_configs_are_valid(overlay):
-    config = load_config([REPO_ROOT / p for p in overlay])
-    assert config["flavour"] in {"synthetic", "smoke", "paper"}
+    config = load_config([REPO_ROOT / "config" / overlay])
+    expected = "synthetic" if overlay == "config.yaml" else overlay.removesuffix(".yaml")
+    assert config["flavour"] == expected
 
 
 @pytest.mark.parametrize("overrides, key, words", [

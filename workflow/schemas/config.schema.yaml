@@ -45,7 +45,7 @@ $defs:
 required: [flavour, seed, seeds, device, data_dir, datasets, synthetic, prepare, protocol, model, train, eval,
            compare]
 properties:
-  flavour: {type: string, enum: [synthetic, smoke, paper, synthetic_seeds]}
+  flavour: {type: string, enum: [synthetic, smoke, paper, synthetic_seeds, synthetic_large]}
   seed: {type: integer, minimum: 0}
   seeds: {type: array, items: {type: integer, minimum: 0}, minItems: 1, uniqueItems: true}
   device: {type: string, enum: [auto, cpu, cuda]}
