@@ -7,8 +7,9 @@ inner-product path), each with n_theta = 1 and 32, float32 on 2 threads. Timed p
                 with the candidates' indices (gathers their spectra chunk by chunk)
   direct        rotate_templates, gathering the candidates' aerial maps, F.conv2d with all rotated templates, crop
   fft_template  the per-query part of fft alone (included in fft)
-The methods alternate --repeat times; the median (and the minimum) is reported, every run is in the CSV.
-The machine may be shared, so only ratios measured in the same run are meaningful.
+The methods alternate --repeat times; the median (and the minimum) wall time is reported, every run is in
+the CSV, and so is the median process CPU time (both threads), which other processes on a shared machine
+inflate much less. Only ratios measured in the same run are meaningful.
 
 Flops per candidate. Floor: what the Fourier method cannot avoid, divided by the sgemm rate measured in
 the same run (one 1024^3 float32 matmul): the channel contraction, 8 c n_theta real flops per frequency
@@ -26,8 +27,10 @@ import os
 
 # Spinning OpenMP threads at each barrier (libgomp's default) steal the time slices of the thread they wait
 # for when other processes share the cores; the many small GEMMs then stall for whole scheduler slices.
-# Sleeping at barriers keeps both methods' timings reproducible on a shared machine (set before torch loads).
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+# Sleeping at barriers keeps both methods' timings reproducible on a shared machine. It must be set before
+# torch loads, so only when run as a script (importing this file as a module changes nothing).
+if __name__ == "__main__":
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 import argparse
 import math
@@ -126,12 +129,13 @@ def run_case(case: Case, k: int, database: int, repeat: int, seed: int) -> dict[
         err = (out - ref).abs().max().item() / ref.abs().max().item()
         if err > 1e-4:
             raise RuntimeError(f"{case}: Fourier and direct volumes differ by {err:.2e} (relative)")
-        times: dict[str, list[float]] = {"fft": [], "direct": [], "fft_template": []}
+        times: dict[str, list[float]] = {}
         for _ in range(repeat):
             for name, fn in (("fft", fft), ("direct", direct), ("fft_template", template_only)):
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.process_time()
                 fn()
-                times[name].append(time.perf_counter() - t0)
+                times.setdefault(name, []).append(time.perf_counter() - t0)
+                times.setdefault(name + "_cpu", []).append(time.process_time() - c0)
     return times
 
 
@@ -157,24 +161,27 @@ def main(argv: list[str] | None = None) -> None:
         common = dict(case=f"{case.name} n_theta={case.n_theta}", n_theta=case.n_theta, c=case.c, l_A=case.l_A,
                       l_B=case.l_B, n_t=case.n_t, candidates=args.candidates)
         for method in ("fft", "direct", "fft_template"):
+            direct = method == "direct"
             rows.append(dict(common, method=method, ms_per_candidate=med[method], min_ms_per_candidate=best[method],
-                             ms_per_query=med[method] * args.candidates,
-                             direct_over_fft=med["direct"] / med["fft"] if method == "direct" else float("nan"),
+                             cpu_ms_per_candidate=med[method + "_cpu"], ms_per_query=med[method] * args.candidates,
+                             direct_over_fft=med["direct"] / med["fft"] if direct else float("nan"),
+                             direct_over_fft_cpu=med["direct_cpu"] / med["fft_cpu"] if direct else float("nan"),
                              gflops_per_candidate=flops[method] / 1e9,
                              runs_ms_per_candidate=" ".join(f"{t * 1e3 / args.candidates:.4g}" for t in times[method])))
         floor_ms = floor_f / rate * 1e3
         rows.append(dict(common, method="floor", ms_per_candidate=floor_ms, min_ms_per_candidate=floor_ms,
-                         ms_per_query=floor_ms * args.candidates, direct_over_fft=float("nan"),
+                         cpu_ms_per_candidate=float("nan"), ms_per_query=floor_ms * args.candidates,
+                         direct_over_fft=float("nan"), direct_over_fft_cpu=float("nan"),
                          gflops_per_candidate=floor_f / 1e9, runs_ms_per_candidate=""))
     frame = pd.DataFrame(rows)
-    shown = frame[["case", "method", "ms_per_candidate", "min_ms_per_candidate", "direct_over_fft",
-                   "gflops_per_candidate"]]
+    shown = frame[["case", "method", "ms_per_candidate", "min_ms_per_candidate", "cpu_ms_per_candidate",
+                   "direct_over_fft", "direct_over_fft_cpu", "gflops_per_candidate"]]
     load = open("/proc/loadavg").read().split()[0] if Path("/proc/loadavg").exists() else "?"
     print(f"float32, {args.threads} threads, k = {args.candidates} candidates, median (and min) of {args.repeat} "
           f"alternating runs; sgemm {rate / 1e9:.1f} GFLOP/s measured now (floor = counted flops / this rate); "
           f"load average {load}")
     print("fft = template spectrum + candidate gather + correlate, per query / k; fft_template = its per-query part; "
-          "gflops = executed (fft, direct) or counted floor")
+          "cpu = process CPU time; gflops = executed (fft, direct) or counted floor")
     print(tabulate(shown, headers="keys", tablefmt="github", showindex=False, floatfmt=".4g"))
     if args.csv:
         write_csv(frame, args.csv)

@@ -241,6 +241,40 @@ def test_gradcheck_float64():
     assert torch.autograd.gradcheck(lambda a, b: score_volume_pairwise(a, b, mask, 5, 1), (cube_a, f_bev))
 
 
+def test_float32_gradients_match_float64():
+    g = _gen(14)
+    f_aerial = torch.randn(3, 4, 20, 20, generator=g)
+    f_bev = torch.randn(2, 4, 9, 9, generator=g)
+    mask = (torch.rand(2, 1, 9, 9, generator=g) > 0.3).float()
+    weights = torch.randn(2, 3, 8, 10, 10, generator=g)
+    grads = []
+    for dtype in (torch.float32, torch.float64):
+        a = f_aerial.to(dtype).clone().requires_grad_()
+        b = f_bev.to(dtype).clone().requires_grad_()
+        (score_volume_pairwise(a, b, mask.to(dtype), 8, 10) * weights.to(dtype)).sum().backward()
+        grads.append((a.grad, b.grad))
+    for g32, g64 in zip(*grads):
+        _assert_close(g32, g64)
+
+
+def test_cached_constants_survive_inference_mode():
+    # Grids and DFT matrices are cached; a first call under inference_mode must not poison training.
+    from cbev.models import bev_projection, matching
+    for fn in (matching._rotation_grid, matching._rotation_grid_cpu, matching._template_dft_matrices,
+               matching._inverse_matrices, bev_projection._polar_grid):
+        fn.cache_clear()
+    f_aerial, f_bev, mask = _maps(15, 2, 3, 17, 6)
+    with torch.inference_mode():
+        first = score_volume_pairwise(f_aerial, f_bev, mask, 4, 9)
+        bev_projection.polar_to_cartesian(torch.randn(1, 2, 4, 8), 7)
+    a = f_aerial.clone().requires_grad_()
+    polar = torch.randn(1, 2, 4, 8, requires_grad=True)
+    vol = score_volume_pairwise(a, f_bev, mask, 4, 9)
+    (vol.sum() + bev_projection.polar_to_cartesian(polar, 7)[0].sum()).backward()
+    assert a.grad is not None and polar.grad is not None
+    torch.testing.assert_close(vol.detach(), first)
+
+
 def test_retrieval_score_and_probability_map():
     g = _gen(12)
     vol = torch.randn(3, 4, 5, 5, generator=g, dtype=torch.float64)

@@ -130,7 +130,7 @@ def evaluate(config: dict, prepared: str | Path, setting: Setting, stage1: str |
         fb = f_bev[sl]
         templates = template_spectrum(fb, mask.expand(len(fb), -1, -1, -1), model2.n_theta,
                                       f_aerial.shape[-1], model2.n_t)
-        vol = correlate_candidates(spectra[cand[sl]], templates) / model2.temperature
+        vol = correlate_candidates(spectra, templates, index=cand[sl]) / model2.temperature
         bev[sl] = torch.logsumexp(vol.flatten(2), dim=2)
     for k in sorted(set(ecfg["ks"]) | {ecfg["k"]}):
         kk = min(k, k_max)

@@ -9,11 +9,11 @@ cells; metres = cells x the cell size of the aerial feature map.
 """
 from __future__ import annotations
 
-import functools
-
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
+
+from cbev.models.matching import constant_cache
 
 __all__ = ["column_azimuths", "depth_bin_centres", "bev_cell_polar", "bev_mask", "polar_attention",
            "polar_to_cartesian", "PolarToCartesianBEV", "BEVProjection"]
@@ -56,7 +56,7 @@ def polar_attention(f_p: Tensor, depth_logits: Tensor) -> Tensor:
     return torch.einsum("bkvu,bcvu->bcku", weights, f_p)
 
 
-@functools.lru_cache(maxsize=32)
+@constant_cache
 def _polar_grid(l_B: int, w: int, dtype: torch.dtype, device: torch.device) -> Tensor:
     """grid_sample grid (1, l_B, l_B, 2) into a polar map padded circularly to width w + 2 (align_corners=True).
 
@@ -73,7 +73,8 @@ def polar_to_cartesian(f_polar: Tensor, l_B: int) -> tuple[Tensor, Tensor]:
     """Resample a polar BEV (B, C, d, w) bilinearly to the cartesian BEV (B, C, l_B, l_B); returns (f_bev, mask).
 
     The polar map is padded by one column on each side from the opposite end so that sampling wraps in
-    azimuth; the camera cell (odd l_B) is the mean of bin 0 over all azimuths; cells outside the valid disc (distance > l_B / 2) are zero in f_bev and 0 in mask (B, 1, l_B, l_B).
+    azimuth; the camera cell (odd l_B) is the mean of bin 0 over all azimuths; cells outside the valid disc
+    (distance > l_B / 2) are zero in f_bev and 0 in mask (B, 1, l_B, l_B).
     """
     b, _, d, w = f_polar.shape
     depth_bin_centres(d, l_B)  # validates d

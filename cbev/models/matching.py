@@ -24,10 +24,13 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import dataclass
+from typing import Callable, TypeVar
 
 import torch
 import torch.nn.functional as F
 from torch import Tensor
+
+_T = TypeVar("_T")
 
 __all__ = [
     "MatchGeometry", "match_geometry", "rotation_angles", "rotate_templates",
@@ -131,14 +134,29 @@ class _full_precision:
             self.ctx.__exit__(*exc)
 
 
-@functools.lru_cache(maxsize=64)
+def constant_cache(fn: Callable[..., _T]) -> Callable[..., _T]:
+    """lru_cache for the constant tensors of these ops (sampling grids, DFT matrices), built outside
+    inference mode and autograd: a first call under torch.inference_mode must not cache tensors that a
+    later training step cannot save for backward. Callers never modify the returned tensors in place."""
+    cached = functools.lru_cache(maxsize=64)(fn)
+
+    @functools.wraps(fn)
+    def build(*args: object) -> _T:
+        with torch.inference_mode(False), torch.no_grad():
+            return cached(*args)
+
+    build.cache_clear = cached.cache_clear  # type: ignore[attr-defined]
+    return build
+
+
+@constant_cache
 def _rotation_grid(l: int, n_theta: int, dtype: torch.dtype, device: torch.device) -> Tensor:
     """grid_sample grid (n_theta, l, l, 2) rotating clockwise by i * 360 / n_theta, cached per device
     (never modified in place; see `_rotation_grid_cpu`)."""
     return _rotation_grid_cpu(l, n_theta).to(dtype=dtype, device=device)
 
 
-@functools.lru_cache(maxsize=64)
+@constant_cache
 def _rotation_grid_cpu(l: int, n_theta: int) -> Tensor:
     """grid_sample grid (n_theta, l, l, 2) rotating an l x l map clockwise (as displayed) by i * 360 / n_theta.
 
@@ -273,7 +291,8 @@ def aerial_spectrum(f_aerial: Tensor, l_B: int, n_t: int, method: str = "auto") 
 
 def template_spectrum(f_bev: Tensor, mask: Tensor | None, n_theta: int, l_A: int, n_t: int,
                       method: str = "auto") -> TemplateSpectra:
-    """Prepare BEV maps f_bev (Q, c, l_B, l_B) with mask (Q, 1, l_B, l_B) at n_theta rotations for aerials of side l_A."""
+    """Prepare BEV maps f_bev (Q, c, l_B, l_B) with mask (Q, 1, l_B, l_B) or None at n_theta rotations
+    for aerial maps of side l_A."""
     g = match_geometry(l_A, f_bev.shape[-1], n_t, method)
     q, c = f_bev.shape[:2]
     with _full_precision(f_bev.device):
@@ -297,7 +316,7 @@ def _complex_dtype(dtype: torch.dtype) -> torch.dtype:
     return torch.complex128 if dtype == torch.float64 else torch.complex64
 
 
-@functools.lru_cache(maxsize=32)
+@constant_cache
 def _template_dft_matrices(n: int, l: int, dtype: torch.dtype, device: torch.device) -> tuple[Tensor, Tensor]:
     """Conjugate DFT matrices of a length-l signal zero-padded to n: columns (n // 2 + 1, l) and rows (n, l)."""
     x = torch.arange(l, dtype=torch.float64)
@@ -316,7 +335,7 @@ def _check_pair(aerial: AerialSpectra, template: TemplateSpectra) -> MatchGeomet
     return aerial.geometry
 
 
-@functools.lru_cache(maxsize=32)
+@constant_cache
 def _inverse_matrices(n: int, n_t: int, dtype: torch.dtype, device: torch.device) -> tuple[Tensor, Tensor]:
     """Partial inverse DFT matrices: rows E (n_t, n) and Hermitian-weighted columns G (n // 2 + 1, n_t).
 
@@ -433,7 +452,8 @@ def score_volume(f_aerial: Tensor, f_bev: Tensor, mask: Tensor | None, n_theta: 
 
 def score_volume_pairwise(f_aerial: Tensor, f_bev: Tensor, mask: Tensor | None, n_theta: int, n_t: int,
                           method: str = "auto") -> Tensor:
-    """All pairs: f_aerial (A, c, l_A, l_A), f_bev (Q, c, l_B, l_B), mask (Q, 1, l_B, l_B) -> (Q, A, n_theta, n_t, n_t)."""
+    """All pairs: f_aerial (A, c, l_A, l_A), f_bev (Q, c, l_B, l_B), mask (Q, 1, l_B, l_B)
+    -> (Q, A, n_theta, n_t, n_t); each spectrum is computed once."""
     a = aerial_spectrum(f_aerial, f_bev.shape[-1], n_t, method)
     t = template_spectrum(f_bev, mask, n_theta, f_aerial.shape[-1], n_t, method)
     return correlate_pairwise(a, t)
@@ -441,7 +461,8 @@ def score_volume_pairwise(f_aerial: Tensor, f_bev: Tensor, mask: Tensor | None, 
 
 def score_volume_candidates(f_aerial_cand: Tensor, f_bev: Tensor, mask: Tensor | None,
                             n_theta: int, n_t: int, method: str = "auto") -> Tensor:
-    """Each query's candidates: f_aerial_cand (Q, K, c, l_A, l_A), f_bev (Q, c, l_B, l_B) -> (Q, K, n_theta, n_t, n_t)."""
+    """Each query's candidates: f_aerial_cand (Q, K, c, l_A, l_A), f_bev (Q, c, l_B, l_B), mask (Q, 1, l_B, l_B)
+    -> (Q, K, n_theta, n_t, n_t)."""
     if f_aerial_cand.dim() != 5 or f_aerial_cand.shape[0] != f_bev.shape[0]:
         raise ValueError(f"f_aerial_cand must be (Q, K, c, l_A, l_A) with Q = {f_bev.shape[0]}, "
                          f"got {tuple(f_aerial_cand.shape)}")
