@@ -40,4 +40,5 @@ rule all:
     default_target: True
     input:
         rules.tables.input,
-        rules.compare.input,
+        # The comparison needs a reference: the paper's numbers, or the flavour's expected numbers.
+        rules.compare.input if has_reference() else [],

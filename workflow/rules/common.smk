@@ -109,3 +109,8 @@ def table_eval_csvs(number):
 
 TRAINS = training_jobs(config)
 EVALS = evaluation_jobs(config)
+
+
+def has_reference():
+    """Whether `compare` has something to compare against for this flavour."""
+    return config["flavour"] == "paper" or Path(f"tests/expected/{config['flavour']}.csv").exists()
