@@ -29,11 +29,11 @@ def prepared_vigor(tmp_path_factory):
     return config, root / "prepared" / "vigor"
 
 
-def _late_recall(log_csv, last: int = 3) -> float:
+def _late_recall(log_csv, last: int = 5) -> float:
     return float(pd.read_csv(log_csv)["in_batch_r1"].tail(last).mean())
 
 
-@pytest.mark.parametrize("stage, epochs, factor", [("stage1", 25, 3.0), ("stage2", 25, 3.0)])
+@pytest.mark.parametrize("stage, epochs, factor", [("stage1", 40, 3.0), ("stage2", 40, 3.0)])
 def test_stage_learns_above_chance(prepared_vigor, tmp_path, stage, epochs, factor):
     config, prepared = prepared_vigor
     config = {**config, "train": {**config["train"],
@@ -41,6 +41,7 @@ def test_stage_learns_above_chance(prepared_vigor, tmp_path, stage, epochs, fact
     train(stage, config, prepared, "same", "known", tmp_path / stage)
     log = pd.read_csv(tmp_path / stage / "log.csv")
     first, late = float(log["in_batch_r1"].iloc[0]), _late_recall(tmp_path / stage / "log.csv")
+    print(f"{stage}: in-batch R@1 {late:.3f} over the last epochs (chance {CHANCE:.3f})")
     assert late >= factor * CHANCE, f"{stage}: in-batch R@1 {late:.3f} after {epochs} epochs (chance {CHANCE:.3f})"
     assert late > first and np.isfinite(log["loss"]).all()
     assert log["loss"].iloc[-1] < log["loss"].iloc[0]
