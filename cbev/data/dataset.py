@@ -16,6 +16,7 @@ import pandas as pd
 import torch
 from torch.utils.data import Dataset
 
+from cbev.data.prepare import ARRAY_NAMES
 from cbev.errors import DataError
 
 IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], dtype=np.float32)
@@ -40,7 +41,7 @@ class PreparedData:
         except FileNotFoundError as exc:
             raise DataError("prepared index missing (run `snakemake prepare`)", path=exc.filename) from None
         arrays = {}
-        for name in ("pano", "aerial_stage1", "aerial_stage2", "aerial_cross"):
+        for name in ARRAY_NAMES:
             path = folder / f"{name}.npy"
             if path.exists():
                 arrays[name] = np.load(path, mmap_mode="r")

@@ -232,6 +232,7 @@ def prepare_dataset(name: str, config: dict, out_dir: str | Path, threads: int =
         tmp_r = stack.enter_context(atomic_path(out_dir / "references.csv"))
         mm = {k: np.lib.format.open_memmap(tmp[k], mode="w+", dtype=np.uint8, shape=shape + (3,))
               for k, shape in arrays.items()}
+
         def panorama(i: int, p: Path) -> None:
             mm["pano"][i] = resize_plain(_open_checked(p, pano_spec, pano_size0), (ph, pw))
 
@@ -245,7 +246,7 @@ def prepare_dataset(name: str, config: dict, out_dir: str | Path, threads: int =
         _run_parallel(aerial_paths, aerial, threads, f"{name} aerials")
         for array in mm.values():
             array.flush()
-        del mm
+        mm.clear()  # close the memory maps before the files are renamed into place
         write_csv(queries, tmp_q)
         write_csv(references, tmp_r)
     return DatasetIndex(name=name, root=root, benchmarks=index.benchmarks, queries=queries,

@@ -15,7 +15,7 @@ import torch.nn.functional as F
 
 from cbev.models.backbone import STRIDE_TO_INDEX, create_backbone
 from cbev.models.bev_projection import BEVProjection
-from cbev.models.matching import aerial_spectrum, correlate_pairwise, score_volume_pairwise, template_spectrum
+from cbev.models.matching import score_volume_pairwise
 
 
 class StridedEncoder(nn.Module):

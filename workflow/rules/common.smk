@@ -8,6 +8,7 @@ from pathlib import Path
 
 from cbev.config import check_consistency, deep_merge, SCHEMA_PATH
 from cbev.data.layout import check_roots
+from cbev.data.prepare import ARRAY_NAMES
 from cbev.experiments import (aerial_arrays, evaluation_jobs, split_setting, table_evaluations,
                               training_jobs, variant_overlay)
 
@@ -47,12 +48,11 @@ def prepared(name, filename):
     return f"{PREPARED}/{name}/{filename}"
 
 
-ARRAYS = ["pano", "aerial_stage1", "aerial_stage2", "aerial_cross"]
 
 
 def prepared_inputs(name):
     return [prepared(name, "queries.csv"), prepared(name, "references.csv")] + [
-        prepared(name, f"{a}.npy") for a in ARRAYS
+        prepared(name, f"{a}.npy") for a in ARRAY_NAMES
     ]
 
 

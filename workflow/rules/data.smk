@@ -24,7 +24,7 @@ rule prepare_dataset:
         queries=f"{PREPARED}/{{dataset}}/queries.csv",
         references=f"{PREPARED}/{{dataset}}/references.csv",
         arrays=expand(f"{PREPARED}/{{{{dataset}}}}/{{name}}.npy",
-                      name=["pano", "aerial_stage1", "aerial_stage2", "aerial_cross"]),
+                      name=ARRAY_NAMES),
     params:
         out=lambda wc: f"{PREPARED}/{wc.dataset}",
         cfg=cfg_json("seed", "data_dir", "datasets", "prepare"),
