@@ -45,6 +45,7 @@ import torch.nn.functional as F
 from tabulate import tabulate
 
 from cbev.io import write_csv
+from cbev.malloc import keep_freed_memory
 from cbev.models.matching import (aerial_spectrum, correlate_candidates, match_geometry, rotate_templates,
                                   template_spectrum)
 
@@ -148,6 +149,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--csv", help="also write the results here")
     args = parser.parse_args(argv)
+    keep_freed_memory()  # large temporaries would page-fault afresh on every call
     torch.set_num_threads(args.threads)
 
     rate = gemm_rate(args.repeat)

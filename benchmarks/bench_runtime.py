@@ -27,6 +27,7 @@ import torch  # noqa: E402
 
 from cbev.bench import runtime  # noqa: E402
 from cbev.io import write_text  # noqa: E402
+from cbev.malloc import keep_freed_memory  # noqa: E402
 from cbev.train.trainer import resolve_device  # noqa: E402
 
 
@@ -52,6 +53,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.from_csv:
         results = runtime.read_results(args.from_csv)
     else:
+        keep_freed_memory()  # large temporaries would page-fault afresh on every call
         torch.set_num_threads(args.threads)
         overrides = {"seed": args.seed}
         if args.repeat is not None:

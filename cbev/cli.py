@@ -25,7 +25,11 @@ def command(name: str):
     return register
 
 
-def _set_threads(threads: int | None) -> None:
+def _prepare_torch(threads: int | None) -> None:
+    """Thread count and allocator settings of the commands that run models."""
+    from cbev.malloc import keep_freed_memory
+
+    keep_freed_memory()
     if threads:
         import torch
 
@@ -260,7 +264,7 @@ def main(argv: list[str] | None = None) -> int:
         overlay = json.loads(args.config_json) if args.config_json else None
         config = load_config(args.config, overrides=overlay, consistency=overlay is None)
         if args.command in TORCH_COMMANDS:  # importing torch costs seconds: only where it is used
-            _set_threads(args.threads)
+            _prepare_torch(args.threads)
         status = COMMANDS[args.command](args, config)
     except CbevError as exc:
         print(f"cbev {args.command}: error: {exc}", file=sys.stderr)

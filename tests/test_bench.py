@@ -20,14 +20,14 @@ def bench_matching():
 
 
 def test_flop_floor_hand_computed(bench_matching):
-    """VIGOR: span 28 + 19 - 1 = 46 -> FFT size 48 (2^4 x 3), 48 x 25 frequencies."""
+    """VIGOR: span 28 + 19 - 1 = 46 -> DFT size 46, 46 x 24 frequencies."""
     case = bench_matching.Case
-    assert match_geometry(48, 19, 28).fft_size == 48
+    assert match_geometry(48, 19, 28).fft_size == 46
     one = bench_matching.floor_flops(case("vigor", 32, 48, 19, 28, 1))
     # contraction 8 c n_theta n (n/2 + 1) + column iFFTs (n/2 + 1) 5 n log2 n + row iFFTs n_t 2.5 n log2 n
-    assert one == pytest.approx(8 * 32 * 48 * 25 + 25 * 5 * 48 * math.log2(48) + 28 * 2.5 * 48 * math.log2(48))
-    assert one == pytest.approx(359475.249, rel=1e-9)
-    assert bench_matching.floor_flops(case("vigor", 32, 48, 19, 28, 32)) == pytest.approx(32 * 359475.249, rel=1e-9)
+    assert one == pytest.approx(8 * 32 * 46 * 24 + 24 * 5 * 46 * math.log2(46) + 28 * 2.5 * 46 * math.log2(46))
+    assert one == pytest.approx(330899.9315, rel=1e-9)
+    assert bench_matching.floor_flops(case("vigor", 32, 48, 19, 28, 32)) == pytest.approx(32 * 330899.9315, rel=1e-9)
     # Direct correlation: 2 c l_B^2 per offset, (48 - 19 + 1)^2 = 900 offsets per rotation.
     assert bench_matching.direct_flops(case("vigor", 32, 48, 19, 28, 1)) == 20_793_600
     # CVUSA (l_B = l_A, n_t = 1): one inner product of 32 x 48 x 48 values per rotation.

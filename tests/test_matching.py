@@ -303,3 +303,15 @@ def test_expected_pose_means():
     assert flat.row.shape == (2,)
     torch.testing.assert_close(flat.row, torch.full((2,), (l_A - 1) / 2))
     torch.testing.assert_close(flat.col, torch.full((2,), (l_A - 1) / 2))
+
+
+def test_keep_freed_memory_applies_on_glibc():
+    """The allocator setting the model commands and benchmarks rely on takes effect on Linux with glibc."""
+    import platform
+    import sys
+
+    from cbev.malloc import keep_freed_memory
+
+    if not sys.platform.startswith("linux") or platform.libc_ver()[0] != "glibc":
+        pytest.skip("glibc only")
+    assert keep_freed_memory() is True

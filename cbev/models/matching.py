@@ -7,10 +7,10 @@ index (i, j) is the valid correlation offset (i + o, j + o) with o = (l_A - l_B 
 south, columns east. Scores are raw inner products of the masked template with the aerial map.
 
 All rotations are evaluated at once in the Fourier domain. Only the part of the aerial map that the kept
-offsets o .. o + n_t - 1 touch (n_t + l_B - 1 cells per axis) is transformed, zero-padded to the smallest
-5-smooth FFT size n that holds it, so circular correlation equals valid correlation there. Per frequency,
-the channel contraction sum_c A_c conj(T_c) of all candidates and rotations is one complex GEMM
-(candidates x c) @ (c x n_theta). The kept n_t x n_t window is synthesised by two more complex GEMMs with
+offsets o .. o + n_t - 1 touch (n = n_t + l_B - 1 cells per axis) is transformed, so circular correlation
+of length n equals valid correlation there. Per frequency, the channel contraction sum_c A_c conj(T_c) of
+all candidates and rotations is one real GEMM (candidates x 2c) @ (2c x 2 n_theta) on the interleaved
+real and imaginary parts (see TemplateSpectra). The kept n_t x n_t window is synthesised by two more complex GEMMs with
 partial inverse DFT matrices (rows, then the Hermitian half of the columns), which at these sizes beats
 inverse FFTs of the whole n x n map; the templates are transformed by GEMMs as well, straight into the
 contraction's layout. When n_t == 1 a single offset is scored without any transform: one GEMM of
@@ -40,19 +40,6 @@ __all__ = [
 ]
 
 
-def _fast_len(n: int) -> int:
-    """Smallest integer >= n whose prime factors are 2, 3 and 5 (fast FFT lengths)."""
-    m = n
-    while True:
-        r = m
-        for p in (2, 3, 5):
-            while r % p == 0:
-                r //= p
-        if r == 1:
-            return m
-        m += 1
-
-
 @dataclass(frozen=True)
 class MatchGeometry:
     """Sizes of one matching problem: aerial side l_A, BEV side l_B, n_t translations per axis."""
@@ -79,9 +66,9 @@ class MatchGeometry:
 
     @property
     def fft_size(self) -> int:
-        """DFT length per axis: the smallest 5-smooth length that holds `span` (no wrap-around in the kept
-        outputs); 5-smooth keeps the aerial FFT fast and the GEMM shapes regular (48 rather than 46 at VIGOR size)."""
-        return _fast_len(self.span)
+        """DFT length per axis: exactly `span`, the least that keeps wrap-around out of the kept outputs
+        (the per-candidate GEMMs scale with it; the aerial FFT, once per image, handles any length)."""
+        return self.span
 
     @property
     def n_freq(self) -> int:
@@ -216,10 +203,14 @@ def rotate_templates(f_bev: Tensor, mask: Tensor | None, n_theta: int) -> tuple[
 
 
 def _take(data: Tensor, index: Tensor | slice | int) -> Tensor:
-    """data[index] along dim 0; integer index tensors go through index_select (a row memcpy, about twice as
-    fast as advanced indexing here)."""
+    """data[index] along dim 0. Integer index tensors gather rows of a flat real view in one indexing kernel:
+    index_select copies row by row, each copy its own parallel region, which costs several times more when
+    OpenMP threads sleep between regions (OMP_WAIT_POLICY=PASSIVE, a shared machine)."""
     if isinstance(index, Tensor) and not index.is_floating_point() and index.dtype != torch.bool:
-        return torch.index_select(data, 0, index.reshape(-1)).reshape(*index.shape, *data.shape[1:])
+        flat = torch.view_as_real(data) if data.is_complex() else data
+        rows = flat.reshape(flat.shape[0], -1)[index.reshape(-1)]
+        out = torch.view_as_complex(rows.reshape(-1, *data.shape[1:], 2)) if data.is_complex() else rows
+        return out.reshape(*index.shape, *data.shape[1:])
     return data[index]
 
 
@@ -257,7 +248,10 @@ class AerialSpectra:
 class TemplateSpectra:
     """BEV templates of Q queries prepared for matching.
 
-    data: FFT mode complex (Q, n_freq, c, n_theta) = conjugated real 2-D FFT of each rotated masked template;
+    data: FFT mode real (Q, n_freq, 2 c, 2 n_theta) = the conjugated real 2-D FFT T of each rotated masked
+    template as the real matrix of the per-frequency complex product: an aerial row viewed as real numbers
+    (re, im of each channel, interleaved) times this matrix gives (re, im of each rotation), interleaved, so
+    the contraction is one real GEMM on the stored layouts (rows 2 ch + 0 hold T, rows 2 ch + 1 hold i T);
     inner-product mode real (Q, c * l_B * l_B, n_theta) = the flattened rotated masked templates.
     """
 
@@ -308,8 +302,9 @@ def template_spectrum(f_bev: Tensor, mask: Tensor | None, n_theta: int, l_A: int
         ex, ey = _template_dft_matrices(g.fft_size, l, _complex_dtype(dtype), f_bev.device)
         t = rot.permute(1, 3, 4, 2, 0).contiguous().to(ex.dtype).reshape(q, l, l, cn)  # (Q, y, x, c n_theta)
         half = torch.matmul(ex, t)  # (Q, y, kx, c n_theta)
-        spec = torch.matmul(ey, half.reshape(q, l, -1))  # (Q, ky, kx c n_theta)
-        return TemplateSpectra(spec.reshape(q, g.n_freq, c, n_theta), g, c, n_theta)
+        spec = torch.matmul(ey, half.reshape(q, l, -1)).reshape(q, g.n_freq, c, 1, n_theta)  # (Q, ky kx, c, 1, n_theta)
+        w = torch.view_as_real(torch.cat([spec, spec * 1j], dim=3))  # (Q, n_freq, c, [T, i T], n_theta, [re, im])
+        return TemplateSpectra(w.reshape(q, g.n_freq, 2 * c, 2 * n_theta), g, c, n_theta)
 
 
 def _complex_dtype(dtype: torch.dtype) -> torch.dtype:
@@ -383,6 +378,14 @@ def _chunks(total: int, bytes_per_unit: int, device: torch.device) -> list[tuple
     return list(zip(bounds[:-1], bounds[1:]))
 
 
+def _contract(a: Tensor, w: Tensor) -> Tensor:
+    """Per-frequency channel contraction as a real GEMM: aerial spectra a complex (n_freq, R, c) (rows may be
+    strided), w real (n_freq, 2 c, 2 M) (see TemplateSpectra) -> complex (n_freq, R, M)."""
+    ar = torch.view_as_real(a)
+    out = torch.matmul(ar.reshape(*ar.shape[:-2], -1), w)
+    return torch.view_as_complex(out.reshape(*out.shape[:-1], -1, 2))
+
+
 def correlate_pairwise(aerial: AerialSpectra, template: TemplateSpectra) -> Tensor:
     """Every query against every aerial: aerial batch (A,), template (Q,) -> (Q, A, n_theta, n_t, n_t)."""
     g = _check_pair(aerial, template)
@@ -394,12 +397,12 @@ def correlate_pairwise(aerial: AerialSpectra, template: TemplateSpectra) -> Tens
             w = template.data.permute(1, 0, 2).reshape(-1, q * nth)  # (D, Q n_theta)
             s = (aerial.data @ w).reshape(a, q, nth).transpose(0, 1)
             return s.reshape(q, a, nth, 1, 1)
-        # One complex GEMM per frequency over the aerials and all (query, rotation) columns.
-        w = template.data.permute(1, 2, 0, 3).reshape(g.n_freq, template.channels, q * nth)
+        # One GEMM per frequency over the aerials and all (query, rotation) columns.
+        w = template.data.permute(1, 2, 0, 3).reshape(g.n_freq, 2 * template.channels, q * 2 * nth)
         out = aerial.data.real.new_empty(q, a, nth, g.n_t, g.n_t)
         unit = g.n_freq * q * nth * aerial.data.element_size()
         for i, j in _chunks(a, unit, aerial.data.device):
-            prod = torch.matmul(aerial.data[i:j].transpose(0, 1), w)  # (n_freq, a', Q n_theta)
+            prod = _contract(aerial.data[i:j].transpose(0, 1), w)  # (n_freq, a', Q n_theta)
             vol = _inverse(prod.reshape(1, g.n_freq, (j - i) * q * nth), g).reshape(g.n_t, j - i, q, nth, g.n_t)
             out[:, i:j] = vol.permute(2, 1, 3, 0, 4)
         return out
@@ -435,9 +438,11 @@ def correlate_candidates(aerial: AerialSpectra, template: TemplateSpectra, index
         out = aerial.data.real.new_empty(q, k, nth, g.n_t, g.n_t)
         unit = q * g.n_freq * max(nth, template.channels) * aerial.data.element_size()
         for i, j in _chunks(k, unit, aerial.data.device):
-            prod = torch.matmul(block(i, j).transpose(1, 2), template.data)  # (Q, n_freq, k', n_theta)
-            vol = _inverse(prod.reshape(q, g.n_freq, (j - i) * nth), g).reshape(q, g.n_t, j - i, nth, g.n_t)
-            out[:, i:j] = vol.permute(0, 2, 3, 1, 4)
+            cand = block(i, j)  # (Q, k', n_freq, c)
+            for p in range(q):  # per query: the candidates' rows stay strided views (no transposing copy)
+                prod = _contract(cand[p].transpose(0, 1), template.data[p])  # (n_freq, k', n_theta)
+                vol = _inverse(prod.reshape(1, g.n_freq, (j - i) * nth), g).reshape(g.n_t, j - i, nth, g.n_t)
+                out[p, i:j] = vol.permute(1, 2, 0, 3)
         return out
 
 
