@@ -124,7 +124,7 @@ def _train(args: argparse.Namespace, config: dict) -> None:
     from cbev.train.trainer import train
 
     path = train(args.stage, config, Path(args.prepared), args.benchmark, args.orientation, Path(args.out),
-                 aerial_array=args.aerial, mining_model=args.mining_model)
+                 aerial_array=args.aerial, mining_model=args.mining_model, init_model=args.init_model)
     print(f"{args.stage}: wrote {path}")
 
 
@@ -197,6 +197,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--aerial", default=None, choices=["aerial_stage1", "aerial_stage2", "aerial_cross"],
                    help="aerial array to train on (default: the stage's own)")
     p.add_argument("--mining-model", default=None, help="stage-1 model.pt whose embeddings mine stage-2 negatives")
+    p.add_argument("--init-model", default=None, help="model.pt of the same stage whose weights start the training")
     p = sub.add_parser("evaluate", parents=[common], help="retrieval, reranking and pose errors -> result CSV")
     p.add_argument("--prepared", required=True, help="the test dataset's prepared folder")
     p.add_argument("--benchmark", required=True)

@@ -52,6 +52,11 @@ train:
   # How training jobs start: "python" (one process), or e.g. "torchrun --standalone --nproc_per_node 4"
   # for DDP over 4 GPUs (the contrastive loss then spans the global batch).
   launcher: python
+  # Unknown-orientation trainings (both stages) start from the weights of the same setting's
+  # known-orientation model (a curriculum; the paper trains them separately). From scratch on the
+  # synthetic world, stage 2 with 16 rotations learns 4 x slower than with known orientation (in-batch
+  # R@1 0.14 against 0.64 after 30 epochs, measured) and stays at chance on the test places.
+  init_unknown_from_known: true
   # The paper: batch 128 / 18, 40 / 20 epochs, lr 1e-3 / 1e-4, temperature 0.01 in both stages.
   # From scratch on the synthetic world, stage 1 collapses to a constant embedding at temperature 0.01
   # (measured); 0.05 learns. Stage 2 learns at 0.01.

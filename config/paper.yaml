@@ -24,5 +24,6 @@ model:
     temperature: 0.01
 train:
   num_workers: 8
+  init_unknown_from_known: false   # the paper trains every setting from the ImageNet weights
   stage1: {epochs: 40, batch_size: 128, lr: 1.0e-3, warmup_epochs: 1, mining_every: 2, temperature: 0.01}
   stage2: {epochs: 20, batch_size: 18, lr: 1.0e-4, warmup_epochs: 1}

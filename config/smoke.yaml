@@ -22,5 +22,6 @@ model:
     n_t: {vigor: 4, cvusa: 1, cvact: 1}
     n_theta_unknown: 8
 train:
+  init_unknown_from_known: false   # keeps the smoke DAG's jobs independent (tests/test_workflow.py checks the other case)
   stage1: {epochs: 2, batch_size: 16, checkpoint_every: 5}
   stage2: {epochs: 2, batch_size: 4, checkpoint_every: 5}

@@ -18,6 +18,7 @@ from tqdm import tqdm
 
 from cbev.config import config_hash
 from cbev.data.dataset import ImageDataset, PairDataset, PreparedData
+from cbev.errors import CbevError
 from cbev.io import torch_save, write_csv
 from cbev.train import distributed as dist_utils
 from cbev.train.checkpoint import latest_checkpoint, load_checkpoint, save_checkpoint
@@ -95,13 +96,28 @@ class _Scorer:
         return net.pair_scores(a.float(), q.float(), mask.float())
 
 
+def _load_init(net: torch.nn.Module, path: str | Path, stage: str, device: torch.device) -> None:
+    """Copy the weights of model.pt at `path` (same stage, same architecture) into `net`."""
+    payload = torch.load(path, map_location=device, weights_only=True)
+    if payload.get("stage") != stage:
+        raise CbevError(f"initial weights are a {payload.get('stage')} model, this run trains {stage}", path=path)
+    try:
+        net.load_state_dict(payload["model"])
+    except RuntimeError as exc:
+        first = str(exc).splitlines()[1].strip() if len(str(exc).splitlines()) > 1 else str(exc)
+        raise CbevError(f"initial weights do not fit this {stage} model ({first})", path=path) from None
+
+
 def train(stage: str, config: dict, prepared: str | Path, benchmark: str, orientation: str,
           out_dir: str | Path, aerial_array: str | None = None, mining_model: str | Path | None = None,
-          min_distance_m: float | None = None, threads: int | None = None) -> Path:
+          min_distance_m: float | None = None, threads: int | None = None,
+          init_model: str | Path | None = None) -> Path:
     """Train one stage on `benchmark` of a prepared dataset; return the path of model.pt.
 
     Stage 2 mines its hard negatives with the stage-1 model at `mining_model` (its embeddings of
-    the training queries and aerials, computed once); without one it mines by GPS.
+    the training queries and aerials, computed once); without one it mines by GPS. `init_model`: a
+    model.pt of the same stage and architecture whose weights start the training (e.g. the known-orientation
+    model for an unknown-orientation run); resuming a checkpoint takes precedence.
     """
     if stage not in ("stage1", "stage2"):
         raise ValueError(f"stage must be 'stage1' or 'stage2', not {stage!r}")
@@ -156,7 +172,7 @@ def train(stage: str, config: dict, prepared: str | Path, benchmark: str, orient
     # a stale one from an earlier config is set aside, never mixed in.
     run_hash = config_hash({"stage": stage, "model": config["model"], "train": tcfg, "seed": seed,
                             "benchmark": benchmark, "orientation": orientation, "aerial": aerial_array,
-                            "rows": len(rows), "mining": str(mining_model)})
+                            "rows": len(rows), "mining": str(mining_model), "init": str(init_model)})
     last = latest_checkpoint(ckpt_dir)
     if last is not None and _checkpoint_hash(last) != run_hash:
         print(f"ignoring {last}: written by another configuration")
@@ -168,7 +184,9 @@ def train(stage: str, config: dict, prepared: str | Path, benchmark: str, orient
         start_epoch, start_batch = state["extra"]["epoch"], state["extra"]["batch"]
         history = state["extra"]["history"]
         resumed_losses, resumed_recalls = state["extra"].get("losses", []), state["extra"].get("recalls", [])
-    elif stage == "stage2" and mining_model is not None:
+    elif init_model is not None:
+        _load_init(net, init_model, stage, device)
+    if last is None and stage == "stage2" and mining_model is not None:
         from cbev.models.retrieval import RetrievalModel
 
         miner = RetrievalModel(config["model"]["backbone"]).to(device)

@@ -75,6 +75,13 @@ def mining_model(wildcards):
     return model_path(wildcards.train, wildcards.orientation, "stage1", wildcards.variant, wildcards.seed)
 
 
+def init_model(wildcards):
+    """Unknown-orientation trainings start from their known-orientation twin when the config says so."""
+    if wildcards.orientation != "unknown" or not config["train"]["init_unknown_from_known"]:
+        return []
+    return model_path(wildcards.train, "known", wildcards.stage, wildcards.variant, wildcards.seed)
+
+
 def stage2_model(wildcards):
     job = EVALS[(EVALS.train == wildcards.train) & (EVALS.test == wildcards.test)
                 & (EVALS.orientation == wildcards.orientation) & (EVALS.variant == wildcards.variant)]

@@ -163,9 +163,12 @@ properties:
   train:
     type: object
     additionalProperties: false
-    required: [num_workers, launcher, stage1, stage2]
+    required: [num_workers, launcher, init_unknown_from_known, stage1, stage2]
     properties:
       num_workers: {type: integer, minimum: 0}
+      init_unknown_from_known:
+        type: boolean
+        description: start each unknown-orientation training from the weights of its known-orientation twin
       launcher: {type: string, pattern: "^(python|torchrun( .*)?)$"}
       stage1: {$ref: "#/$defs/train_stage"}
       stage2: {$ref: "#/$defs/train_stage"}
