@@ -3,7 +3,7 @@
 # With the default's 1,244 panoramas both stages memorise their ~540 training pairs (a 150-epoch
 # stage 2 reaches in-batch R@1 1.0 and stays at chance on the test places); with these it generalises.
 #   snakemake -j2 table1 table4 --configfile config/config.yaml config/synthetic_large.yaml
-# (the 8 VIGOR trainings and 4 evaluations behind Tables 1 and 4: about 40 minutes on 2 CPU cores;
+# (the 8 VIGOR trainings and 4 evaluations behind Tables 1 and 4: about 35 minutes on 2 CPU cores;
 # the whole paper with this config, `tables`, takes several hours there and minutes on one GPU).
 flavour: synthetic_large
 synthetic:
