@@ -10,10 +10,10 @@ All rotations are evaluated at once in the Fourier domain. Only the part of the 
 offsets o .. o + n_t - 1 touch (n = n_t + l_B - 1 cells per axis) is transformed, so circular correlation
 of length n equals valid correlation there. Per frequency, the channel contraction sum_c A_c conj(T_c) of
 all candidates and rotations is one real GEMM (candidates x 2c) @ (2c x 2 n_theta) on the interleaved
-real and imaginary parts (see TemplateSpectra). The kept n_t x n_t window is synthesised by two more complex GEMMs with
-partial inverse DFT matrices (rows, then the Hermitian half of the columns), which at these sizes beats
-inverse FFTs of the whole n x n map; the templates are transformed by GEMMs as well, straight into the
-contraction's layout. When n_t == 1 a single offset is scored without any transform: one GEMM of
+real and imaginary parts (see TemplateSpectra). The kept n_t x n_t window is synthesised by two complex
+GEMMs with partial inverse DFT matrices (rows, then the Hermitian half of the columns), which at these
+sizes beats inverse FFTs of the whole n x n map; the templates are transformed by GEMMs as well, straight
+into the contraction's layout. When n_t == 1 a single offset is scored without any transform: one GEMM of
 flattened maps.
 
 Callers that score one aerial against many queries precompute `aerial_spectrum` once per aerial and
@@ -302,8 +302,9 @@ def template_spectrum(f_bev: Tensor, mask: Tensor | None, n_theta: int, l_A: int
         ex, ey = _template_dft_matrices(g.fft_size, l, _complex_dtype(dtype), f_bev.device)
         t = rot.permute(1, 3, 4, 2, 0).contiguous().to(ex.dtype).reshape(q, l, l, cn)  # (Q, y, x, c n_theta)
         half = torch.matmul(ex, t)  # (Q, y, kx, c n_theta)
-        spec = torch.matmul(ey, half.reshape(q, l, -1)).reshape(q, g.n_freq, c, 1, n_theta)  # (Q, ky kx, c, 1, n_theta)
-        w = torch.view_as_real(torch.cat([spec, spec * 1j], dim=3))  # (Q, n_freq, c, [T, i T], n_theta, [re, im])
+        spec = torch.matmul(ey, half.reshape(q, l, -1)).reshape(q, g.n_freq, c, 1, n_theta)
+        # (Q, n_freq, c, [T, i T], n_theta, [re, im]): the real matrix of the per-frequency complex product
+        w = torch.view_as_real(torch.cat([spec, spec * 1j], dim=3))
         return TemplateSpectra(w.reshape(q, g.n_freq, 2 * c, 2 * n_theta), g, c, n_theta)
 
 
