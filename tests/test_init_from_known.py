@@ -3,10 +3,9 @@ from __future__ import annotations
 
 import json
 import re
-import subprocess
-import sys
 
 import torch
+from test_workflow import _snakemake
 
 from cbev.config import REPO_ROOT
 
@@ -46,9 +45,8 @@ def test_initial_weights_of_another_stage_are_an_error(training_world, reference
 
 def _unknown_stage2_inputs(*extra: str) -> str:
     """The dry-run plan (with shell commands) of one unknown-orientation stage-2 model."""
-    out = subprocess.run([sys.executable, "-m", "snakemake", "-n", "--forceall", "--nolock", "-p",
-                          "results/models/vigor-cross/unknown/stage2/mindist50/seed0/model.pt", *extra],
-                         cwd=REPO_ROOT, capture_output=True, text=True)
+    out = _snakemake(["-n", "--forceall", "--nolock", "-p",
+                      "results/models/vigor-cross/unknown/stage2/mindist50/seed0/model.pt", *extra], REPO_ROOT)
     assert out.returncode == 0, out.stderr[-2000:]
     return out.stdout
 
