@@ -121,11 +121,14 @@ def _figure(args: argparse.Namespace, config: dict) -> None:
 
 @command("train")
 def _train(args: argparse.Namespace, config: dict) -> None:
+    from cbev.train import distributed
     from cbev.train.trainer import train
 
     path = train(args.stage, config, Path(args.prepared), args.benchmark, args.orientation, Path(args.out),
                  aerial_array=args.aerial, mining_model=args.mining_model, init_model=args.init_model)
-    print(f"{args.stage}: wrote {path}")
+    if distributed.is_main():
+        print(f"{args.stage}: wrote {path}")
+    distributed.cleanup()
 
 
 @command("evaluate")

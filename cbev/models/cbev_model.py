@@ -67,6 +67,12 @@ class CBEVModel(nn.Module):
         f_bev, mask = self.bev(self.pano_encoder(pano))
         return global_normalize(f_bev, mask), mask
 
+    def forward(self, pano: torch.Tensor, aerial: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(F_B, its mask, F_A) of a training batch in one call: DistributedDataParallel synchronises the
+        gradients of what runs through forward, so a training step must encode through here."""
+        f_bev, mask = self.encode_pano(pano)
+        return f_bev, mask, self.encode_aerial(aerial)
+
     def pair_volumes(self, f_aerial: torch.Tensor, f_bev: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         """Pose logits of every (query, aerial) pair: (Q, A, n_theta, n_t, n_t)."""
         return score_volume_pairwise(f_aerial, f_bev, mask, self.n_theta, self.n_t) / self.temperature

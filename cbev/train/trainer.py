@@ -7,6 +7,7 @@ loss, lr, in-batch R@1, seconds) and model.pt (final weights with the model conf
 from __future__ import annotations
 
 import time
+import warnings
 from contextlib import nullcontext
 from pathlib import Path
 
@@ -18,7 +19,7 @@ from tqdm import tqdm
 
 from cbev.config import config_hash
 from cbev.data.dataset import ImageDataset, PairDataset, PreparedData
-from cbev.errors import CbevError
+from cbev.errors import CbevError, ConfigError
 from cbev.io import torch_save, write_csv
 from cbev.train import distributed as dist_utils
 from cbev.train.checkpoint import latest_checkpoint, load_checkpoint, save_checkpoint
@@ -81,12 +82,11 @@ class _Scorer:
         self.mask = None
 
     def encode(self, batch: dict, device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
-        net = self.model.module if hasattr(self.model, "module") else self.model
         pano, aerial = batch["pano"].to(device), batch["aerial"].to(device)
         if self.stage == "stage1":
             return self.model(pano), self.model(aerial)
-        f_bev, self.mask = net.encode_pano(pano)
-        return f_bev, net.encode_aerial(aerial)
+        f_bev, self.mask, f_aerial = self.model(pano, aerial)  # through DDP's forward, or no gradient sync
+        return f_bev, f_aerial
 
     def __call__(self, q: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
         if self.stage == "stage1":
@@ -126,6 +126,10 @@ def train(stage: str, config: dict, prepared: str | Path, benchmark: str, orient
     if device.type == "cuda":
         device = torch.device("cuda", world.local_rank)
     tcfg = config["train"][stage]
+    if tcfg["batch_size"] % world.size:
+        # every rank must hold the same share: the all-gather of embeddings needs equal shapes
+        raise ConfigError(f"batch size {tcfg['batch_size']} does not split evenly over {world.size} processes",
+                          key=f"train.{stage}.batch_size")
     seed = int(config["seed"])
     torch.manual_seed(seed)
     out_dir = Path(out_dir)
@@ -146,6 +150,9 @@ def train(stage: str, config: dict, prepared: str | Path, benchmark: str, orient
     model = build_model(stage, config["model"], dataset_name, orientation).to(device)
     net = model
     if world.size > 1:
+        # Depthwise conv weights (c, 1, k, k) get gradients whose stride on the size-1 dim differs from
+        # the bucket's; for a size-1 dim the stride is immaterial, the warning is noise.
+        warnings.filterwarnings("ignore", message="Grad strides do not match bucket view strides")
         model = torch.nn.parallel.DistributedDataParallel(
             model, device_ids=[device.index] if device.type == "cuda" else None)
     steps_per_epoch = len(sampler.batches(0))
@@ -174,9 +181,12 @@ def train(stage: str, config: dict, prepared: str | Path, benchmark: str, orient
                             "benchmark": benchmark, "orientation": orientation, "aerial": aerial_array,
                             "rows": len(rows), "mining": str(mining_model), "init": str(init_model)})
     last = latest_checkpoint(ckpt_dir)
-    if last is not None and _checkpoint_hash(last) != run_hash:
-        print(f"ignoring {last}: written by another configuration")
-        last.unlink()
+    stale = last is not None and _checkpoint_hash(last) != run_hash
+    dist_utils.barrier()  # every rank has read the checkpoint before the main one removes a stale one
+    if stale:
+        if dist_utils.is_main():
+            print(f"ignoring {last}: written by another configuration")
+            last.unlink()
         last = None
     if last is not None:
         state = load_checkpoint(last, model=net, optimizer=optimizer, scheduler=scheduler, sampler=sampler,
@@ -221,9 +231,11 @@ def train(stage: str, config: dict, prepared: str | Path, benchmark: str, orient
             loss.backward()
             optimizer.step()
             scheduler.step()
-            losses.append(loss.item())
+            # Logged over the whole batch of all ranks, as a one-process run logs it.
+            losses.append(dist_utils.all_reduce_mean(loss).item())
             with torch.no_grad():
-                recalls.append(in_batch_recall_at_1(scorer(q.detach(), a.detach())))
+                q_all, a_all = dist_utils.all_gather_with_grad(q.detach()), dist_utils.all_gather_with_grad(a.detach())
+                recalls.append(in_batch_recall_at_1(scorer(q_all, a_all)))
             bar.set_postfix(loss=f"{losses[-1]:.3f}", r1=f"{recalls[-1]:.2f}")
             if (i + 1) % tcfg["checkpoint_every"] == 0 and i + 1 < len(batches) and dist_utils.is_main():
                 save_checkpoint(ckpt_dir / "last.pt", model=net, optimizer=optimizer, scheduler=scheduler,
