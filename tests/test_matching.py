@@ -132,6 +132,18 @@ def test_pairwise_and_candidates_equal_conv2d(l_A, l_B, n_t, n_theta, c):
     _assert_close(correlate_pairwise(spectra, tmpl), pair)
 
 
+@pytest.mark.parametrize("n_t", [8, 1])
+def test_evaluation_spectra_in_chunks_equal_the_whole(n_t):
+    """The evaluation's database spectra, built chunk by chunk into one tensor (as on a GPU), are the whole."""
+    from cbev.eval.evaluate import aerial_spectra_on
+
+    f_aerial = torch.randn(10, 3, 20, 20, generator=torch.Generator().manual_seed(3))
+    whole = aerial_spectra_on(f_aerial, 9, n_t, torch.device("cpu"))
+    chunked = aerial_spectra_on(f_aerial, 9, n_t, torch.device("cpu"), chunk=3)
+    assert chunked.geometry == whole.geometry and chunked.channels == whole.channels
+    torch.testing.assert_close(chunked.data, whole.data, rtol=0, atol=1e-6)
+
+
 def test_chunked_work_equals_whole(monkeypatch):
     # CPU work is cut into chunks by an intermediate-size budget; a tiny budget gives one item per chunk.
     from cbev.models import matching

@@ -18,7 +18,8 @@ from cbev.config import config_hash
 from cbev.data.dataset import ImageDataset, PreparedData, fixed_test_headings
 from cbev.eval.metrics import angle_errors, hit_rate, one_percent_k, recall_at_k, rerank_ranks, rerank_scores
 from cbev.eval.retrieval import retrieve
-from cbev.models.matching import aerial_spectrum, correlate_candidates, score_volume, template_spectrum
+from cbev.models.matching import (AerialSpectra, aerial_spectrum, correlate_candidates, score_volume,
+                                  template_spectrum)
 from cbev.models.pose import expected_pose
 from cbev.report.results import data_source, result_frame
 from cbev.train.trainer import build_model, embed, resolve_device
@@ -76,6 +77,23 @@ def bev_maps(model, data: PreparedData, array: str, rows: np.ndarray, device, he
     return torch.cat(maps), mask
 
 
+def aerial_spectra_on(f_aerial: torch.Tensor, l_B: int, n_t: int, device: torch.device,
+                      chunk: int | None = None) -> AerialSpectra:
+    """Matching spectra of every aerial map (in host memory), on `device`, computed there in chunks of
+    `chunk` aerials (default: 4096 off the CPU, all at once on it) written into one preallocated tensor:
+    VIGOR's 90,618 references take about 26 GB at the paper's sizes."""
+    if chunk is None:
+        chunk = len(f_aerial) if device.type == "cpu" else 4096
+    if len(f_aerial) <= chunk:
+        return aerial_spectrum(f_aerial.to(device), l_B, n_t)
+    first = aerial_spectrum(f_aerial[:chunk].to(device), l_B, n_t)
+    data = first.data.new_empty((len(f_aerial), *first.data.shape[1:]))
+    data[:len(first.data)] = first.data
+    for start in range(chunk, len(f_aerial), chunk):
+        data[start:start + chunk] = aerial_spectrum(f_aerial[start:start + chunk].to(device), l_B, n_t).data
+    return AerialSpectra(data, first.geometry, first.channels)
+
+
 def evaluate(config: dict, prepared: str | Path, setting: Setting, stage1: str | Path,
              stage2: str | Path | None = None) -> pd.DataFrame:
     """Result rows (see cbev.report.results) of the baseline and, with `stage2`, of C-BEV."""
@@ -123,15 +141,18 @@ def evaluate(config: dict, prepared: str | Path, setting: Setting, stage1: str |
     bev = torch.empty(len(rows), k_max)
     chunk = max(1, ecfg["rerank_chunk"])
     # Each aerial's spectrum is computed once and each query's rotated templates once; a candidate
-    # costs only the per-frequency channel contraction and the partial inverse FFT.
-    spectra = aerial_spectrum(f_aerial, model2.l_B, model2.n_t)
+    # costs only the per-frequency channel contraction and the partial inverse FFT. The matching runs
+    # where the models ran (the GPU when present); the maps themselves stay in host memory.
+    spectra = aerial_spectra_on(f_aerial, model2.l_B, model2.n_t, device)
+    mask_dev = mask.to(device)
     for start in tqdm(range(0, len(rows), chunk), desc="rerank", leave=False):
         sl = slice(start, start + chunk)
-        fb = f_bev[sl]
-        templates = template_spectrum(fb, mask.expand(len(fb), -1, -1, -1), model2.n_theta,
+        fb = f_bev[sl].to(device)
+        templates = template_spectrum(fb, mask_dev.expand(len(fb), -1, -1, -1), model2.n_theta,
                                       f_aerial.shape[-1], model2.n_t)
-        vol = correlate_candidates(spectra, templates, index=cand[sl]) / model2.temperature
-        bev[sl] = torch.logsumexp(vol.flatten(2), dim=2)
+        vol = correlate_candidates(spectra, templates, index=cand[sl].to(device)) / model2.temperature
+        bev[sl] = torch.logsumexp(vol.flatten(2), dim=2).cpu()
+    del spectra
     for k in sorted(set(ecfg["ks"]) | {ecfg["k"]}):
         kk = min(k, k_max)
         for use_prior in (True, False):
@@ -149,7 +170,7 @@ def evaluate(config: dict, prepared: str | Path, setting: Setting, stage1: str |
             if default and not setting.variant:
                 recalls("cbev", ranks, "prior" if use_prior else "noprior")
     if setting.dataset == "vigor":
-        _pose_rows(model2, data, rows, refs, positives, headings, f_aerial, f_bev, mask, add, chunk)
+        _pose_rows(model2, data, rows, refs, positives, headings, f_aerial, f_bev, mask, add, chunk, device)
     if not setting.variant:
         _name_default_variants(out, config)
     return _finish(out, config, source)
@@ -172,18 +193,20 @@ def _name_default_variants(out: list[dict], config: dict) -> None:
     out.extend(extra)
 
 
-def _pose_rows(model, data, rows, refs, positives, headings, f_aerial, f_bev, mask, add, chunk) -> None:
+def _pose_rows(model, data, rows, refs, positives, headings, f_aerial, f_bev, mask, add, chunk,
+               device: torch.device) -> None:
     """Pose errors on matching pairs (query vs its positive), and those of a guess at the aerial centre."""
     l_A, stride = f_aerial.shape[-1], data.arrays["aerial_stage2"].shape[1] / f_aerial.shape[-1]
     preds = []
     for start in range(0, len(rows), chunk):
         sl = slice(start, start + chunk)
-        vol = score_volume(f_aerial[positives[sl]], f_bev[sl], mask.expand(len(f_bev[sl]), -1, -1, -1),
+        fb = f_bev[sl].to(device)
+        vol = score_volume(f_aerial[positives[sl]].to(device), fb, mask.to(device).expand(len(fb), -1, -1, -1),
                            model.n_theta, model.n_t) / model.temperature
         preds.append(expected_pose(vol, l_A, model.l_B))
-    row = torch.cat([p.row for p in preds]).numpy()
-    col = torch.cat([p.col for p in preds]).numpy()
-    heading = torch.cat([p.heading for p in preds]).numpy()
+    row = torch.cat([p.row for p in preds]).cpu().numpy()
+    col = torch.cat([p.col for p in preds]).cpu().numpy()
+    heading = torch.cat([p.heading for p in preds]).cpu().numpy()
     q = data.queries.iloc[rows]
     true_r, true_c = q["cam_row_stage2"].to_numpy(), q["cam_col_stage2"].to_numpy()
     mpp = data.references["m_per_px_stage2"].to_numpy()[refs[positives]]
