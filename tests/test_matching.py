@@ -144,6 +144,20 @@ def test_evaluation_spectra_in_chunks_equal_the_whole(n_t):
     torch.testing.assert_close(chunked.data, whole.data, rtol=0, atol=1e-6)
 
 
+def test_reranking_leaves_a_gpu_whose_memory_the_spectra_would_fill(monkeypatch, capsys):
+    from cbev.eval import evaluate
+
+    gib = 2**30
+    monkeypatch.setattr(torch.cuda, "mem_get_info", lambda device=None: (40 * gib, 80 * gib))
+    cuda = torch.device("cuda", 0)
+    # VIGOR at the paper's sizes: 90,618 references x 46 x 24 frequencies x 32 channels x 8 bytes = 25.6 GB,
+    # more than half of the 42.9 GB (40 GiB) free
+    assert evaluate.matching_device(cuda, 90_618, 32, 48, 19, 28) == torch.device("cpu")
+    assert "25.6 GB" in capsys.readouterr().out
+    assert evaluate.matching_device(cuda, 30_000, 32, 48, 19, 28) == cuda  # 8.5 GB
+    assert evaluate.matching_device(torch.device("cpu"), 10**9, 32, 48, 19, 28) == torch.device("cpu")
+
+
 def test_chunked_work_equals_whole(monkeypatch):
     # CPU work is cut into chunks by an intermediate-size budget; a tiny budget gives one item per chunk.
     from cbev.models import matching

@@ -18,8 +18,8 @@ from cbev.config import config_hash
 from cbev.data.dataset import ImageDataset, PreparedData, fixed_test_headings
 from cbev.eval.metrics import angle_errors, hit_rate, one_percent_k, recall_at_k, rerank_ranks, rerank_scores
 from cbev.eval.retrieval import retrieve
-from cbev.models.matching import (AerialSpectra, aerial_spectrum, correlate_candidates, score_volume,
-                                  template_spectrum)
+from cbev.models.matching import (AerialSpectra, aerial_spectrum, correlate_candidates, match_geometry,
+                                  score_volume, template_spectrum)
 from cbev.models.pose import expected_pose
 from cbev.report.results import data_source, result_frame
 from cbev.train.trainer import build_model, embed, resolve_device
@@ -75,6 +75,22 @@ def bev_maps(model, data: PreparedData, array: str, rows: np.ndarray, device, he
             maps.append(f.float().cpu())
             mask = m[:1].float().cpu()
     return torch.cat(maps), mask
+
+
+def matching_device(device: torch.device, n_aerials: int, channels: int, l_A: int, l_B: int, n_t: int,
+                    share: float = 0.5) -> torch.device:
+    """`device`, or the CPU when the references' matching spectra would take more than `share` of the
+    GPU's free memory (the matching then runs in host memory, as on a machine without GPU)."""
+    if device.type != "cuda":
+        return device
+    g = match_geometry(l_A, l_B, n_t)
+    need = n_aerials * (channels * l_B * l_B * 4 if g.inner else g.n_freq * channels * 8)
+    free, _ = torch.cuda.mem_get_info(device)
+    if need > share * free:
+        print(f"reranking on the CPU: the references' spectra need {need / 1e9:.1f} GB, more than "
+              f"{share:.0%} of the {free / 1e9:.1f} GB free on {device}")
+        return torch.device("cpu")
+    return device
 
 
 def aerial_spectra_on(f_aerial: torch.Tensor, l_B: int, n_t: int, device: torch.device,
@@ -143,14 +159,15 @@ def evaluate(config: dict, prepared: str | Path, setting: Setting, stage1: str |
     # Each aerial's spectrum is computed once and each query's rotated templates once; a candidate
     # costs only the per-frequency channel contraction and the partial inverse FFT. The matching runs
     # where the models ran (the GPU when present); the maps themselves stay in host memory.
-    spectra = aerial_spectra_on(f_aerial, model2.l_B, model2.n_t, device)
-    mask_dev = mask.to(device)
+    match_device = matching_device(device, len(f_aerial), f_aerial.shape[1], f_aerial.shape[-1], model2.l_B, model2.n_t)
+    spectra = aerial_spectra_on(f_aerial, model2.l_B, model2.n_t, match_device)
+    mask_dev = mask.to(match_device)
     for start in tqdm(range(0, len(rows), chunk), desc="rerank", leave=False):
         sl = slice(start, start + chunk)
-        fb = f_bev[sl].to(device)
+        fb = f_bev[sl].to(match_device)
         templates = template_spectrum(fb, mask_dev.expand(len(fb), -1, -1, -1), model2.n_theta,
                                       f_aerial.shape[-1], model2.n_t)
-        vol = correlate_candidates(spectra, templates, index=cand[sl].to(device)) / model2.temperature
+        vol = correlate_candidates(spectra, templates, index=cand[sl].to(match_device)) / model2.temperature
         bev[sl] = torch.logsumexp(vol.flatten(2), dim=2).cpu()
     del spectra
     for k in sorted(set(ecfg["ks"]) | {ecfg["k"]}):
@@ -170,7 +187,7 @@ def evaluate(config: dict, prepared: str | Path, setting: Setting, stage1: str |
             if default and not setting.variant:
                 recalls("cbev", ranks, "prior" if use_prior else "noprior")
     if setting.dataset == "vigor":
-        _pose_rows(model2, data, rows, refs, positives, headings, f_aerial, f_bev, mask, add, chunk, device)
+        _pose_rows(model2, data, rows, refs, positives, headings, f_aerial, f_bev, mask, add, chunk, match_device)
     if not setting.variant:
         _name_default_variants(out, config)
     return _finish(out, config, source)

@@ -13,7 +13,7 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 from datetime import timedelta
-from typing import Callable
+from typing import Callable, TypeVar
 
 import torch
 import torch.distributed as dist
@@ -22,6 +22,8 @@ from torch import Tensor
 
 from cbev.errors import ConfigError
 from cbev.train.losses import symmetric_infonce
+
+T = TypeVar("T")
 
 
 @dataclass(frozen=True)
@@ -107,6 +109,15 @@ def barrier() -> None:
 def cleanup() -> None:
     if _initialised():
         dist.destroy_process_group()
+
+
+def broadcast_from_main(obj: T) -> T:
+    """Rank 0's `obj` (picklable) on every rank; `obj` itself in a one-process run."""
+    if not _initialised():
+        return obj
+    box = [obj]
+    dist.broadcast_object_list(box, src=0)
+    return box[0]
 
 
 def all_reduce_mean(x: Tensor) -> Tensor:

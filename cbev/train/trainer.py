@@ -121,8 +121,9 @@ def train(stage: str, config: dict, prepared: str | Path, benchmark: str, orient
     """
     if stage not in ("stage1", "stage2"):
         raise ValueError(f"stage must be 'stage1' or 'stage2', not {stage!r}")
-    world = dist_utils.init_distributed()
     device = resolve_device(config["device"])
+    # gloo whenever training runs on the CPU, also on a machine that has GPUs
+    world = dist_utils.init_distributed(backend="nccl" if device.type == "cuda" else "gloo")
     if device.type == "cuda":
         device = torch.device("cuda", world.local_rank)
     tcfg = config["train"][stage]
@@ -180,14 +181,13 @@ def train(stage: str, config: dict, prepared: str | Path, benchmark: str, orient
     run_hash = config_hash({"stage": stage, "model": config["model"], "train": tcfg, "seed": seed,
                             "benchmark": benchmark, "orientation": orientation, "aerial": aerial_array,
                             "rows": len(rows), "mining": str(mining_model), "init": str(init_model)})
-    last = latest_checkpoint(ckpt_dir)
-    stale = last is not None and _checkpoint_hash(last) != run_hash
-    dist_utils.barrier()  # every rank has read the checkpoint before the main one removes a stale one
-    if stale:
-        if dist_utils.is_main():
-            print(f"ignoring {last}: written by another configuration")
-            last.unlink()
+    # Rank 0 decides, as it alone writes checkpoints: every rank then resumes the same one, or none.
+    last = latest_checkpoint(ckpt_dir) if dist_utils.is_main() else None
+    if last is not None and _checkpoint_hash(last) != run_hash:
+        print(f"ignoring {last}: written by another configuration")
+        last.unlink()
         last = None
+    last = dist_utils.broadcast_from_main(last)
     if last is not None:
         state = load_checkpoint(last, model=net, optimizer=optimizer, scheduler=scheduler, sampler=sampler,
                                 map_location=device)
