@@ -9,7 +9,9 @@ SIGKILL the test sends lands there and never races the end of training:
 """
 from __future__ import annotations
 
+import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -110,3 +112,25 @@ def test_killed_training_resumes_to_the_uninterrupted_result(stage, kill_at, che
     assert trained == epochs_rerun, proc.stdout
     # ... and it ends where the uninterrupted run did.
     assert_same_training(reference_run / stage, out)
+
+
+def test_a_checkpoint_of_another_configuration_is_set_aside(training_world, reference_run, tmp_path, run_cbev,
+                                                           assert_same_training):
+    """The reference run's finished checkpoint, left in the folder of a run with another seed, is not
+    resumed (that would train nothing): the run starts afresh and ends as it does without the file."""
+    overlay = {**json.loads(json.dumps(training_world.overlay)), "seed": 1}
+
+    def args(out):
+        plain = training_world.train_args("stage1", out)
+        return plain[:plain.index("--config-json") + 1] + [json.dumps(overlay)]
+
+    stale = tmp_path / "stale"
+    (stale / "checkpoints").mkdir(parents=True)
+    shutil.copy(reference_run / "stage1" / "checkpoints" / "last.pt", stale / "checkpoints" / "last.pt")
+    proc = run_cbev(*args(stale))
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "written by another configuration" in proc.stdout
+    assert [e for e in range(1, EPOCHS + 1) if f"stage1 epoch {e}:" in proc.stdout] == [1, 2]
+    fresh = run_cbev(*args(tmp_path / "fresh"))
+    assert fresh.returncode == 0, fresh.stderr[-3000:]
+    assert_same_training(tmp_path / "fresh", stale)
