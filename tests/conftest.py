@@ -107,20 +107,27 @@ class TrainingWorld:
         self.prepared = base / "prepared" / "vigor"
         self.check(self.prepare_args(self.prepared))
 
-    def config_args(self) -> list[str]:
-        """The smoke config (model, sizes) plus this world's JSON overlay."""
-        return ["--config", str(SMOKE_CONFIG), "--config-json", json.dumps(self.overlay)]
+    def config_args(self, overlay: dict | None = None) -> list[str]:
+        """The smoke config (model, sizes) plus this world's JSON overlay (or `overlay`, a variant of it)."""
+        chosen = self.overlay if overlay is None else overlay
+        return ["--config", str(SMOKE_CONFIG), "--config-json", json.dumps(chosen)]
+
+    def overlay_with(self, **changes: object) -> dict:
+        """A deep copy of this world's overlay with top-level keys replaced."""
+        return {**json.loads(json.dumps(self.overlay)), **changes}
 
     def prepare_args(self, out: Path) -> list[str]:
         return ["prepare", "--dataset", "vigor", "--out", str(out), "--threads", "1", *self.config_args()]
 
-    def train_args(self, stage: str, out: Path, mining_model: Path | None = None) -> list[str]:
-        """`cbev train` on the same-area benchmark, known orientation."""
+    def train_args(self, stage: str, out: Path, mining_model: Path | None = None, *, orientation: str = "known",
+                   overlay: dict | None = None) -> list[str]:
+        """`cbev train` on the same-area benchmark (known orientation unless told), this world's overlay
+        unless another is given."""
         args = ["train", stage, "--prepared", str(self.prepared), "--benchmark", "same",
-                "--orientation", "known", "--out", str(out), "--threads", "1"]
+                "--orientation", orientation, "--out", str(out), "--threads", "1"]
         if mining_model is not None:
             args += ["--mining-model", str(mining_model)]
-        return args + self.config_args()
+        return args + self.config_args(overlay)
 
     def evaluate_args(self, run: Path) -> list[str]:
         return ["evaluate", "--prepared", str(self.prepared), "--benchmark", "same", "--orientation", "known",
@@ -166,6 +173,13 @@ def _log_without_seconds(path: Path) -> list[list[str]]:
     rows = [line.split(",") for line in path.read_text(encoding="utf-8").splitlines()]
     keep = [i for i, name in enumerate(rows[0]) if name not in WALL_CLOCK_COLUMNS]
     return [[row[i] for i in keep] for row in rows]
+
+
+def model_weights(path: Path) -> dict:
+    """The state dict of a model.pt."""
+    import torch
+
+    return torch.load(path, map_location="cpu", weights_only=True)["model"]
 
 
 def _assert_same_model(path_a: Path, path_b: Path) -> None:

@@ -1,10 +1,10 @@
 """Unknown-orientation trainings that start from their known-orientation twin (train.init_unknown_from_known)."""
 from __future__ import annotations
 
-import json
 import re
 
 import torch
+from conftest import model_weights
 from test_workflow import _snakemake
 
 from cbev.config import REPO_ROOT
@@ -13,24 +13,18 @@ TINY_LR = 1e-30  # an update far below float32 resolution: the trained weights a
 
 
 def _train_unknown_stage2(training_world, out, init=None):
-    overlay = json.loads(json.dumps(training_world.overlay))
-    overlay["train"]["stage2"] = {**overlay["train"]["stage2"], "lr": TINY_LR, "epochs": 2}
-    args = ["train", "stage2", "--prepared", str(training_world.prepared), "--benchmark", "same",
-            "--orientation", "unknown", "--out", str(out), "--threads", "1",
-            "--config", str(REPO_ROOT / "config" / "smoke.yaml"), "--config-json", json.dumps(overlay)]
+    train = training_world.overlay["train"]
+    overlay = training_world.overlay_with(train={**train, "stage2": {**train["stage2"], "lr": TINY_LR, "epochs": 2}})
+    args = training_world.train_args("stage2", out, orientation="unknown", overlay=overlay)
     return args + (["--init-model", str(init)] if init is not None else [])
-
-
-def _weights(path):
-    return torch.load(path, map_location="cpu", weights_only=True)["model"]
 
 
 def test_unknown_training_starts_from_the_known_weights(training_world, reference_run, tmp_path):
     known = reference_run / "stage2" / "model.pt"
     training_world.check(_train_unknown_stage2(training_world, tmp_path / "init", init=known))
     training_world.check(_train_unknown_stage2(training_world, tmp_path / "scratch"))
-    start, init, scratch = _weights(known), _weights(tmp_path / "init" / "model.pt"), \
-        _weights(tmp_path / "scratch" / "model.pt")
+    start, init, scratch = model_weights(known), model_weights(tmp_path / "init" / "model.pt"), \
+        model_weights(tmp_path / "scratch" / "model.pt")
     assert all(torch.equal(start[k], init[k]) for k in start)
     assert not all(torch.equal(start[k], scratch[k]) for k in start)  # without it: fresh weights
 

@@ -9,7 +9,6 @@ SIGKILL the test sends lands there and never races the end of training:
 """
 from __future__ import annotations
 
-import json
 import os
 import shutil
 import signal
@@ -118,11 +117,8 @@ def test_a_checkpoint_of_another_configuration_is_set_aside(training_world, refe
                                                            assert_same_training):
     """The reference run's finished checkpoint, left in the folder of a run with another seed, is not
     resumed (that would train nothing): the run starts afresh and ends as it does without the file."""
-    overlay = {**json.loads(json.dumps(training_world.overlay)), "seed": 1}
-
     def args(out):
-        plain = training_world.train_args("stage1", out)
-        return plain[:plain.index("--config-json") + 1] + [json.dumps(overlay)]
+        return training_world.train_args("stage1", out, overlay=training_world.overlay_with(seed=1))
 
     stale = tmp_path / "stale"
     (stale / "checkpoints").mkdir(parents=True)

@@ -2,14 +2,13 @@
 that one process trains on the whole batches, for both stages, and log the same numbers."""
 from __future__ import annotations
 
-import json
 import subprocess
 import sys
 
 import pandas as pd
 import pytest
 import torch
-from conftest import SMOKE_CONFIG, cli_env
+from conftest import cli_env, model_weights
 
 from cbev.config import REPO_ROOT
 
@@ -23,18 +22,10 @@ DEGENERATE = "bev.depth_head.bias"
 
 
 def _train(world, stage: str, out, *, launcher: list[str], batch_size: int = 4, mining=None):
-    overlay = json.loads(json.dumps(world.overlay))
-    overlay["train"] = {"stage1": {**STAGE, "batch_size": batch_size}, "stage2": {**STAGE, "batch_size": batch_size}}
-    args = ["train", stage, "--prepared", str(world.prepared), "--benchmark", "same", "--orientation", "known",
-            "--out", str(out), "--threads", "1", "--config", str(SMOKE_CONFIG), "--config-json", json.dumps(overlay)]
-    if mining is not None:
-        args += ["--mining-model", str(mining)]
+    sizes = {**STAGE, "batch_size": batch_size}
+    args = world.train_args(stage, out, mining, overlay=world.overlay_with(train={"stage1": sizes, "stage2": sizes}))
     return subprocess.run([*launcher, "-m", "cbev", *args], capture_output=True, text=True, cwd=REPO_ROOT,
                           env=cli_env(), timeout=600)
-
-
-def _weights(path):
-    return torch.load(path, map_location="cpu", weights_only=True)["model"]
 
 
 @pytest.mark.parametrize("stage", ["stage1", "stage2"])
@@ -53,7 +44,7 @@ def test_two_processes_train_the_one_process_model(training_world, tmp_path, sta
     for column in ("loss", "in_batch_r1", "lr"):  # logged over all ranks' share of each batch
         assert log_two[column].tolist() == pytest.approx(log_one[column].tolist(), rel=1e-5, abs=1e-7), column
 
-    w_one, w_two = _weights(tmp_path / "one" / "model.pt"), _weights(tmp_path / "two" / "model.pt")
+    w_one, w_two = model_weights(tmp_path / "one" / "model.pt"), model_weights(tmp_path / "two" / "model.pt")
     assert list(w_one) == list(w_two)
     # Without gradient synchronisation every tensor differs by about 2 lr (measured: 124 of 124 at 3e-3).
     for name in w_one:

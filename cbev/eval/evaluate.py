@@ -102,12 +102,13 @@ def aerial_spectra_on(f_aerial: torch.Tensor, l_B: int, n_t: int, device: torch.
         chunk = len(f_aerial) if device.type == "cpu" else 4096
     if len(f_aerial) <= chunk:
         return aerial_spectrum(f_aerial.to(device), l_B, n_t)
-    first = aerial_spectrum(f_aerial[:chunk].to(device), l_B, n_t)
-    data = first.data.new_empty((len(f_aerial), *first.data.shape[1:]))
-    data[:len(first.data)] = first.data
-    for start in range(chunk, len(f_aerial), chunk):
-        data[start:start + chunk] = aerial_spectrum(f_aerial[start:start + chunk].to(device), l_B, n_t).data
-    return AerialSpectra(data, first.geometry, first.channels)
+    data = None
+    for start in range(0, len(f_aerial), chunk):
+        part = aerial_spectrum(f_aerial[start:start + chunk].to(device), l_B, n_t)
+        if data is None:
+            data = part.data.new_empty((len(f_aerial), *part.data.shape[1:]))
+        data[start:start + chunk] = part.data
+    return AerialSpectra(data, part.geometry, part.channels)
 
 
 def evaluate(config: dict, prepared: str | Path, setting: Setting, stage1: str | Path,
@@ -187,7 +188,8 @@ def evaluate(config: dict, prepared: str | Path, setting: Setting, stage1: str |
             if default and not setting.variant:
                 recalls("cbev", ranks, "prior" if use_prior else "noprior")
     if setting.dataset == "vigor":
-        _pose_rows(model2, data, rows, refs, positives, headings, f_aerial, f_bev, mask, add, chunk, match_device)
+        _pose_rows(model2, data, rows, refs, positives, headings, f_aerial, f_bev, mask_dev, add, chunk,
+                   match_device)
     if not setting.variant:
         _name_default_variants(out, config)
     return _finish(out, config, source)
@@ -212,13 +214,14 @@ def _name_default_variants(out: list[dict], config: dict) -> None:
 
 def _pose_rows(model, data, rows, refs, positives, headings, f_aerial, f_bev, mask, add, chunk,
                device: torch.device) -> None:
-    """Pose errors on matching pairs (query vs its positive), and those of a guess at the aerial centre."""
+    """Pose errors on matching pairs (query vs its positive), and those of a guess at the aerial centre;
+    the matching runs on `device`, where `mask` is."""
     l_A, stride = f_aerial.shape[-1], data.arrays["aerial_stage2"].shape[1] / f_aerial.shape[-1]
     preds = []
     for start in range(0, len(rows), chunk):
         sl = slice(start, start + chunk)
         fb = f_bev[sl].to(device)
-        vol = score_volume(f_aerial[positives[sl]].to(device), fb, mask.to(device).expand(len(fb), -1, -1, -1),
+        vol = score_volume(f_aerial[positives[sl]].to(device), fb, mask.expand(len(fb), -1, -1, -1),
                            model.n_theta, model.n_t) / model.temperature
         preds.append(expected_pose(vol, l_A, model.l_B))
     row = torch.cat([p.row for p in preds]).cpu().numpy()
