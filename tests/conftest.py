@@ -1,6 +1,7 @@
 """Shared fixtures: the reference data beside the repository (real label files, the paper)."""
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
@@ -16,11 +17,19 @@ def shared_dir() -> Path:
     return SHARED
 
 
+@pytest.fixture(scope="session", autouse=True)
+def native_kernel_cache(tmp_path_factory) -> Path:
+    """The fused matching kernel is compiled once per test run into a temporary cache (never ~/.cache);
+    command-line runs in subprocesses inherit it."""
+    path = tmp_path_factory.mktemp("cbev-cache")
+    os.environ["CBEV_CACHE_DIR"] = str(path)
+    return path
+
+
 # ---------------------------------------------------------------- end-to-end runs of the command line
 # Tests of bad input, determinism and resume run `python -m cbev ...` in subprocesses, as the
 # workflow's rules do, on tiny synthetic datasets written once per test run.
 import json  # noqa: E402
-import os  # noqa: E402
 import subprocess  # noqa: E402
 import sys  # noqa: E402
 from typing import Callable  # noqa: E402

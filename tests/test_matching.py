@@ -101,32 +101,46 @@ def test_rotation_equals_polar_bilinear_reference(l):
             torch.testing.assert_close(t[0, i, ch], torch.from_numpy(ref), rtol=0, atol=1e-9)
 
 
+KERNELS = ["native", "torch"]  # the fused CPU kernel and the batched-GEMM path (n_t == 1: inner products)
+
+
+def _kernel(kernel: str, n_t: int) -> str:
+    return "auto" if n_t == 1 else kernel
+
+
+@pytest.mark.parametrize("kernel", KERNELS)
 @pytest.mark.parametrize("l_A,l_B,n_t,n_theta,c", SIZES)
-def test_score_volume_equals_conv2d(l_A, l_B, n_t, n_theta, c):
+def test_score_volume_equals_conv2d(l_A, l_B, n_t, n_theta, c, kernel):
     f_aerial, f_bev, mask = _maps(1, 2, c, l_A, l_B)
-    vol = score_volume(f_aerial, f_bev, mask, n_theta, n_t)
+    vol = score_volume(f_aerial, f_bev, mask, n_theta, n_t, kernel=_kernel(kernel, n_t))
     assert vol.shape == (2, n_theta, n_t, n_t) and vol.dtype == torch.float32
     templates, _ = rotate_templates(f_bev, mask, n_theta)
     for b in range(2):
         _assert_close(vol[b], _reference(f_aerial[b], templates[b], l_B, n_t))
 
 
-@pytest.mark.parametrize("l_A,l_B,n_t,n_theta,c", SIZES)
-def test_pairwise_and_candidates_equal_conv2d(l_A, l_B, n_t, n_theta, c):
+@pytest.mark.parametrize("kernel", KERNELS)
+@pytest.mark.parametrize("l_A,l_B,n_t,n_theta,c", SIZES + [
+    (30, 8, 17, 64, 3),   # 180-degree pairs with an even template; output rows wider than one vector
+    (26, 5, 20, 5, 2),    # odd n_theta
+])
+def test_pairwise_and_candidates_equal_conv2d(l_A, l_B, n_t, n_theta, c, kernel):
+    kernel = _kernel(kernel, n_t)
     f_aerial, f_bev, mask = _maps(2, 3, c, l_A, l_B, a=4)
     templates, _ = rotate_templates(f_bev, mask, n_theta)
     ref = torch.stack([torch.stack([_reference(f_aerial[a], templates[q], l_B, n_t) for a in range(4)])
                        for q in range(3)])  # (Q, A, n_theta, n_t, n_t)
-    pair = score_volume_pairwise(f_aerial, f_bev, mask, n_theta, n_t)
+    pair = score_volume_pairwise(f_aerial, f_bev, mask, n_theta, n_t, kernel=kernel)
     assert pair.shape == (3, 4, n_theta, n_t, n_t)
     _assert_close(pair, ref)
     idx = torch.tensor([[3, 0], [1, 1], [2, 0]])  # each query's own candidates, repeats allowed
-    cand = score_volume_candidates(f_aerial[idx], f_bev, mask, n_theta, n_t)
+    cand = score_volume_candidates(f_aerial[idx], f_bev, mask, n_theta, n_t, kernel=kernel)
     assert cand.shape == (3, 2, n_theta, n_t, n_t)
     _assert_close(cand, torch.stack([ref[q, idx[q]] for q in range(3)]))
     # Precomputed spectra: one per aerial, gathered per query.
     spectra = aerial_spectrum(f_aerial, l_B, n_t)
-    tmpl = template_spectrum(f_bev, mask, n_theta, l_A, n_t)
+    tmpl = template_spectrum(f_bev, mask, n_theta, l_A, n_t, kernel=kernel)
+    assert (tmpl.native is not None) == (kernel == "native")
     _assert_close(correlate_candidates(spectra[idx], tmpl), cand)
     _assert_close(correlate_candidates(spectra, tmpl, index=idx), cand)
     _assert_close(correlate_pairwise(spectra, tmpl), pair)
@@ -287,7 +301,7 @@ def test_cached_constants_survive_inference_mode():
     # Grids and DFT matrices are cached; a first call under inference_mode must not poison training.
     from cbev.models import bev_projection, matching
     for fn in (matching._rotation_grid, matching._rotation_grid_cpu, matching._template_dft_matrices,
-               matching._inverse_matrices, bev_projection._polar_grid):
+               matching._inverse_matrices, matching._native_constants, bev_projection._polar_grid):
         fn.cache_clear()
     f_aerial, f_bev, mask = _maps(15, 2, 3, 17, 6)
     with torch.inference_mode():

@@ -30,13 +30,15 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+from cbev.models import native_matching
+
 _T = TypeVar("_T")
 
 __all__ = [
     "MatchGeometry", "match_geometry", "rotation_angles", "rotate_templates",
     "AerialSpectra", "TemplateSpectra", "aerial_spectrum", "template_spectrum",
     "correlate_pairwise", "correlate_candidates",
-    "score_volume", "score_volume_pairwise", "score_volume_candidates",
+    "score_volume", "score_volume_pairwise", "score_volume_candidates", "use_native",
 ]
 
 
@@ -166,8 +168,9 @@ def _rotation_grid_cpu(l: int, n_theta: int) -> Tensor:
     return torch.stack([x_in / half - 1.0, y_in / half - 1.0], dim=-1)  # cached: never modified in place
 
 
-def _rotate_stacked(f_bev: Tensor, mask: Tensor | None, n_theta: int) -> Tensor:
-    """Rotations of [f_bev * mask, mask] as one tensor (n_theta, B, c + 1, l_B, l_B)."""
+def _rotate_stacked(f_bev: Tensor, mask: Tensor | None, n_theta: int, count: int | None = None) -> Tensor:
+    """Rotations of [f_bev * mask, mask] as one tensor (count, B, c + 1, l_B, l_B): the first `count`
+    (default all) of the n_theta headings."""
     if f_bev.dim() != 4 or f_bev.shape[-1] != f_bev.shape[-2]:
         raise ValueError(f"f_bev must be (B, c, l_B, l_B), got {tuple(f_bev.shape)}")
     if n_theta < 1:
@@ -177,16 +180,17 @@ def _rotate_stacked(f_bev: Tensor, mask: Tensor | None, n_theta: int) -> Tensor:
         mask = f_bev.new_ones(b, 1, l, l)
     if mask.shape != (b, 1, l, l):
         raise ValueError(f"mask must be {(b, 1, l, l)} for f_bev {tuple(f_bev.shape)}, got {tuple(mask.shape)}")
+    count = n_theta if count is None else count
     stacked = torch.cat([f_bev * mask.to(f_bev.dtype), mask.to(f_bev.dtype)], dim=1)
     if l == 1:
-        return stacked[None].expand(n_theta, b, c + 1, 1, 1)
+        return stacked[None].expand(count, b, c + 1, 1, 1)
     # Sampled in float64 (small maps): grid_sample's coordinate unnormalisation then rounds far below
     # float32 resolution, so quarter turns reproduce torch.rot90 to about 1e-15.
-    grid = _rotation_grid(l, n_theta, torch.float64, f_bev.device)
+    grid = _rotation_grid(l, n_theta, torch.float64, f_bev.device)[:count]
     # Batch the rotations on grid_sample's N axis and the maps on its channel axis (no copies of the input).
-    inp = stacked.to(torch.float64).reshape(1, b * (c + 1), l, l).expand(n_theta, -1, -1, -1)
+    inp = stacked.to(torch.float64).reshape(1, b * (c + 1), l, l).expand(count, -1, -1, -1)
     out = F.grid_sample(inp, grid, mode="bilinear", padding_mode="zeros", align_corners=True)
-    return out.to(f_bev.dtype).reshape(n_theta, b, c + 1, l, l)
+    return out.to(f_bev.dtype).reshape(count, b, c + 1, l, l)
 
 
 def rotate_templates(f_bev: Tensor, mask: Tensor | None, n_theta: int) -> tuple[Tensor, Tensor]:
@@ -252,13 +256,15 @@ class TemplateSpectra:
     template as the real matrix of the per-frequency complex product: an aerial row viewed as real numbers
     (re, im of each channel, interleaved) times this matrix gives (re, im of each rotation), interleaved, so
     the contraction is one real GEMM on the stored layouts (rows 2 ch + 0 hold T, rows 2 ch + 1 hold i T);
-    inner-product mode real (Q, c * l_B * l_B, n_theta) = the flattened rotated masked templates.
+    inner-product mode real (Q, c * l_B * l_B, n_theta) = the flattened rotated masked templates;
+    native: the fused CPU kernel's layout instead (then data is native.data; see cbev.models.native_matching).
     """
 
     data: Tensor
     geometry: MatchGeometry
     channels: int
     n_theta: int
+    native: native_matching.NativeTemplates | None = None
 
     def __len__(self) -> int:
         return self.data.shape[0]
@@ -284,13 +290,24 @@ def aerial_spectrum(f_aerial: Tensor, l_B: int, n_t: int, method: str = "auto") 
 
 
 def template_spectrum(f_bev: Tensor, mask: Tensor | None, n_theta: int, l_A: int, n_t: int,
-                      method: str = "auto") -> TemplateSpectra:
+                      method: str = "auto", kernel: str = "auto") -> TemplateSpectra:
     """Prepare BEV maps f_bev (Q, c, l_B, l_B) with mask (Q, 1, l_B, l_B) or None at n_theta rotations
-    for aerial maps of side l_A."""
+    for aerial maps of side l_A.
+
+    kernel: "native" (the fused CPU kernel, see `use_native`), "torch" (batched GEMMs; any device, with
+    gradients), or "auto" (native where `use_native` allows it).
+    """
     g = match_geometry(l_A, f_bev.shape[-1], n_t, method)
     q, c = f_bev.shape[:2]
     with _full_precision(f_bev.device):
         dtype = _compute_dtype(f_bev)
+        if use_native(kernel, g, n_theta, dtype, f_bev.device, f_bev, mask):
+            n_rot = n_theta // 2 if native_matching.half_mode(n_theta) else n_theta
+            m = None if mask is None else mask.to(dtype)
+            rot = _rotate_stacked(f_bev.to(dtype), m, n_theta, n_rot)[:, :, :c].transpose(0, 1)
+            ex, ey = _template_dft_matrices(g.fft_size, g.l_B, torch.complex64, f_bev.device)
+            native = native_matching.native_templates(rot, n_theta, ex, ey)
+            return TemplateSpectra(native.data, g, c, n_theta, native)
         rot = _rotate_stacked(f_bev.to(dtype), None if mask is None else mask.to(dtype), n_theta)[:, :, :c]
         if g.inner:
             flat = rot.permute(1, 2, 3, 4, 0).reshape(q, c * g.l_B * g.l_B, n_theta)
@@ -306,6 +323,49 @@ def template_spectrum(f_bev: Tensor, mask: Tensor | None, n_theta: int, l_A: int
         # (Q, n_freq, c, [T, i T], n_theta, [re, im]): the real matrix of the per-frequency complex product
         w = torch.view_as_real(torch.cat([spec, spec * 1j], dim=3))
         return TemplateSpectra(w.reshape(q, g.n_freq, 2 * c, 2 * n_theta), g, c, n_theta)
+
+
+def use_native(kernel: str, g: MatchGeometry, n_theta: int, dtype: torch.dtype, device: torch.device,
+               *inputs: Tensor | None) -> bool:
+    """Whether templates go to the fused CPU kernel: FFT mode, float32 on the CPU, sizes it supports, and no
+    gradient to record (it has no backward). kernel "auto" also needs it to build (else the PyTorch path,
+    with one warning); "native" raises where it cannot be used."""
+    if kernel not in ("auto", "native", "torch"):
+        raise ValueError(f"kernel = {kernel!r} must be 'auto', 'native' or 'torch'")
+    if kernel == "torch":
+        return False
+    grad = torch.is_grad_enabled() and any(t is not None and t.requires_grad for t in inputs)
+    why = ("n_t == 1 is scored as an inner product" if g.inner else
+           f"it runs on the CPU, not {device}" if device.type != "cpu" else
+           f"it computes in float32, not {dtype}" if dtype != torch.float32 else
+           "it has no backward (the inputs require grad)" if grad else
+           f"it supports n_theta and n_t up to {native_matching.MAX_COLUMNS}"
+           if not native_matching.supports(n_theta, g.n_t) else None)
+    if kernel == "native":
+        if why is not None:
+            raise ValueError(f"the native matching kernel cannot be used here: {why}")
+        native_matching.library()
+        return True
+    return why is None and native_matching.enabled()
+
+
+@constant_cache
+def _native_constants(n: int, l_B: int, n_t: int) -> tuple[Tensor, Tensor, Tensor]:
+    e, gm = _inverse_matrices(n, n_t, torch.complex64, torch.device("cpu"))
+    return native_matching.pack_constants(e, gm, l_B)
+
+
+def _match_native(data: Tensor, aerial_index: Tensor, query_index: Tensor, template: TemplateSpectra) -> Tensor:
+    """Volumes (J, n_theta, n_t, n_t) of the pairs through the fused kernel; data (A, n_freq, c) complex64."""
+    g = template.geometry
+    if data.device.type != "cpu" or data.dtype != torch.complex64:
+        raise ValueError(f"templates prepared for the native kernel need complex64 aerial spectra on the CPU, "
+                         f"got {data.dtype} on {data.device}")
+    if torch.is_grad_enabled() and data.requires_grad:
+        raise ValueError("templates prepared for the native kernel record no gradient; build them with "
+                         "kernel='torch' to differentiate through the aerial spectra")
+    return native_matching.match_pairs(data, aerial_index, query_index, template.native,
+                                       _native_constants(g.fft_size, g.l_B, g.n_t), g.n_t, template.n_theta)
 
 
 def _complex_dtype(dtype: torch.dtype) -> torch.dtype:
@@ -393,6 +453,9 @@ def correlate_pairwise(aerial: AerialSpectra, template: TemplateSpectra) -> Tens
     if len(aerial.batch_shape) != 1:
         raise ValueError(f"correlate_pairwise needs aerial spectra with one batch dim, got {tuple(aerial.batch_shape)}")
     a, q, nth = aerial.batch_shape[0], len(template), template.n_theta
+    if template.native is not None:
+        pairs = torch.arange(a).repeat(q), torch.arange(q).repeat_interleave(a)
+        return _match_native(aerial.data, *pairs, template).reshape(q, a, nth, g.n_t, g.n_t)
     with _full_precision(aerial.data.device):
         if g.inner:
             w = template.data.permute(1, 0, 2).reshape(-1, q * nth)  # (D, Q n_theta)
@@ -428,6 +491,12 @@ def correlate_candidates(aerial: AerialSpectra, template: TemplateSpectra, index
     else:
         k = aerial.batch_shape[1]
 
+    if template.native is not None:  # pairs (query p, candidate) in query order
+        data = aerial.data if index is not None else aerial.data.reshape(q * k, *aerial.data.shape[2:])
+        rows = index.reshape(-1) if index is not None else torch.arange(q * k)
+        vol = _match_native(data, rows, torch.arange(q).repeat_interleave(k), template)
+        return vol.reshape(q, k, nth, g.n_t, g.n_t)
+
     def block(i: int, j: int) -> Tensor:
         return _take(aerial.data, index[:, i:j]) if index is not None else aerial.data[:, i:j]
 
@@ -448,30 +517,36 @@ def correlate_candidates(aerial: AerialSpectra, template: TemplateSpectra, index
 
 
 def score_volume(f_aerial: Tensor, f_bev: Tensor, mask: Tensor | None, n_theta: int, n_t: int,
-                 method: str = "auto") -> Tensor:
+                 method: str = "auto", kernel: str = "auto") -> Tensor:
     """Score volume of matching pairs: f_aerial (B, c, l_A, l_A), f_bev (B, c, l_B, l_B), mask (B, 1, l_B, l_B)
     -> (B, n_theta, n_t, n_t) raw inner products (no temperature, no normalisation)."""
     if f_aerial.shape[0] != f_bev.shape[0]:
         raise ValueError(f"batch sizes differ: f_aerial {tuple(f_aerial.shape)}, f_bev {tuple(f_bev.shape)}")
-    return score_volume_candidates(f_aerial[:, None], f_bev, mask, n_theta, n_t, method)[:, 0]
+    return score_volume_candidates(f_aerial[:, None], f_bev, mask, n_theta, n_t, method, kernel)[:, 0]
 
 
 def score_volume_pairwise(f_aerial: Tensor, f_bev: Tensor, mask: Tensor | None, n_theta: int, n_t: int,
-                          method: str = "auto") -> Tensor:
+                          method: str = "auto", kernel: str = "auto") -> Tensor:
     """All pairs: f_aerial (A, c, l_A, l_A), f_bev (Q, c, l_B, l_B), mask (Q, 1, l_B, l_B)
     -> (Q, A, n_theta, n_t, n_t); each spectrum is computed once."""
     a = aerial_spectrum(f_aerial, f_bev.shape[-1], n_t, method)
-    t = template_spectrum(f_bev, mask, n_theta, f_aerial.shape[-1], n_t, method)
+    t = template_spectrum(f_bev, mask, n_theta, f_aerial.shape[-1], n_t, method, _grad_kernel(kernel, f_aerial))
     return correlate_pairwise(a, t)
 
 
 def score_volume_candidates(f_aerial_cand: Tensor, f_bev: Tensor, mask: Tensor | None,
-                            n_theta: int, n_t: int, method: str = "auto") -> Tensor:
+                            n_theta: int, n_t: int, method: str = "auto", kernel: str = "auto") -> Tensor:
     """Each query's candidates: f_aerial_cand (Q, K, c, l_A, l_A), f_bev (Q, c, l_B, l_B), mask (Q, 1, l_B, l_B)
     -> (Q, K, n_theta, n_t, n_t)."""
     if f_aerial_cand.dim() != 5 or f_aerial_cand.shape[0] != f_bev.shape[0]:
         raise ValueError(f"f_aerial_cand must be (Q, K, c, l_A, l_A) with Q = {f_bev.shape[0]}, "
                          f"got {tuple(f_aerial_cand.shape)}")
     a = aerial_spectrum(f_aerial_cand, f_bev.shape[-1], n_t, method)
-    t = template_spectrum(f_bev, mask, n_theta, f_aerial_cand.shape[-1], n_t, method)
+    t = template_spectrum(f_bev, mask, n_theta, f_aerial_cand.shape[-1], n_t, method,
+                          _grad_kernel(kernel, f_aerial_cand))
     return correlate_candidates(a, t)
+
+
+def _grad_kernel(kernel: str, f_aerial: Tensor) -> str:
+    """"auto" becomes "torch" when the aerial maps need a gradient (the templates alone cannot tell)."""
+    return "torch" if kernel == "auto" and torch.is_grad_enabled() and f_aerial.requires_grad else kernel

@@ -1,0 +1,273 @@
+// Fused CPU kernel of the Fourier-domain BEV matching (cbev/models/native_matching.py builds, loads and
+// calls it; cbev/models/matching.py documents the maths and is the reference it is tested against).
+//
+// For each (query, aerial) pair it computes, per column kx of the half spectrum: the channel contraction
+// P[ky, m] = sum_c A[ky, kx, c] T[kx, ky, c, m] of every rotation m, the partial inverse DFT along the
+// rows R[r, m] = sum_ky E[r, ky] P[ky, m] (r < n_t), and at the end the columns
+// out[m, r, q] = Re sum_kx R[kx, r, m] G[kx, q]. The work of one pair stays in the core's caches, which
+// is what the chain of batched GEMMs of the PyTorch path cannot do at these sizes.
+//
+// Loop order: a block of pairs of one query shares each template column kx while it is in L2; four pairs
+// at a time share the template's register loads. Vectors of 16 floats run over rotations (contraction,
+// rows) and over output columns (columns step); all arrays are planar (real plane, imaginary plane).
+//
+// Half mode (n_theta a multiple of 32): slice m + n_theta / 2 is slice m turned by 180 degrees about the
+// template centre, so with t^ the template's DFT, conj(t^') = w t^ with w = exp(2 pi i (ky + kx)(l_B - 1) / n).
+// The contraction then only needs U = sum_c A Re t^ and Z = sum_c A i Im t^ of the first half:
+// P_m = U - Z and P_{m + n_theta/2} = w (U + Z), half the multiply-adds.
+//
+// Every pair is computed by one thread in a fixed order, so results do not depend on the thread count.
+#include <cstdint>
+#include <cstring>
+#include <vector>
+#ifdef __AVX512F__
+#include <immintrin.h>
+#endif
+
+namespace {
+
+typedef float v16 __attribute__((vector_size(64)));
+
+inline v16 splat(float x) { return v16{} + x; }
+inline v16 load(const float* p) { v16 v; std::memcpy(&v, p, sizeof v); return v; }
+inline void store(float* p, v16 v) { std::memcpy(p, &v, sizeof v); }
+
+// Stores the first min(count, 16) lanes of v (count >= 1): one masked store where AVX-512 is available.
+inline void store_first(float* p, v16 v, int count) {
+    if (count >= 16) { store(p, v); return; }
+#ifdef __AVX512F__
+    _mm512_mask_storeu_ps(p, (__mmask16)((1u << count) - 1u), (__m512)v);
+#else
+    for (int i = 0; i < count; ++i) p[i] = v[i];
+#endif
+}
+
+struct Sizes {
+    int c, n, nx, nt, nth;
+    int mt;    // template columns per plane (padded to 16)
+    int mp;    // product columns per plane: mt, or 2 mt in half mode
+    int rp;    // rows of the partial inverse, n_t padded to 4
+    int qp;    // output columns, n_t padded to 16
+    int64_t d_stride, d_ky;   // floats per aerial, per frequency row ky (aerial spectra are (ky, kx, c, re/im))
+};
+
+constexpr int kPrefetchRows = 2;  // aerial rows are 6 KB apart at paper sizes: too far for the hardware prefetcher
+
+// Product spectra of KB pairs at column kx: P[k][ky][plane][mp].
+template <int KB, int MB, bool Half>
+void contract(const float* const* a, const float* t_col, const float* phase_col, int kx, const Sizes& s,
+              float* P) {
+    const int M = s.mt;
+    for (int ky = 0; ky < s.n; ++ky) {
+        v16 xr_acc[KB][MB], xi_acc[KB][MB], zr_acc[KB][MB], zi_acc[KB][MB];
+        for (int k = 0; k < KB; ++k)
+            for (int b = 0; b < MB; ++b) xr_acc[k][b] = xi_acc[k][b] = zr_acc[k][b] = zi_acc[k][b] = v16{};
+        const float* t = t_col + (int64_t)ky * s.c * M;  // real plane; the imaginary one is t_plane later
+        const float* ak[KB];
+        for (int k = 0; k < KB; ++k) {
+            ak[k] = a[k] + ky * s.d_ky + (int64_t)kx * s.c * 2;
+            if (ky + kPrefetchRows < s.n)
+                for (int o = 0; o < 2 * s.c; o += 16) __builtin_prefetch(ak[k] + kPrefetchRows * s.d_ky + o);
+        }
+        const int64_t t_plane = (int64_t)s.n * s.c * M;
+        for (int ci = 0; ci < s.c; ++ci, t += M) {
+            v16 tr[MB], ti[MB];
+            for (int b = 0; b < MB; ++b) { tr[b] = load(t + 16 * b); ti[b] = load(t + t_plane + 16 * b); }
+            for (int k = 0; k < KB; ++k) {
+                const v16 ar = splat(ak[k][2 * ci]), ai = splat(ak[k][2 * ci + 1]);
+                for (int b = 0; b < MB; ++b) {
+                    if (Half) {  // U = A Re t^, Z = A i Im t^
+                        xr_acc[k][b] += ar * tr[b];
+                        xi_acc[k][b] += ai * tr[b];
+                        zr_acc[k][b] -= ai * ti[b];
+                        zi_acc[k][b] += ar * ti[b];
+                    } else {     // P = A T (two accumulators per part keep the FMA chains independent)
+                        xr_acc[k][b] += ar * tr[b];
+                        zr_acc[k][b] -= ai * ti[b];
+                        xi_acc[k][b] += ar * ti[b];
+                        zi_acc[k][b] += ai * tr[b];
+                    }
+                }
+            }
+        }
+        for (int k = 0; k < KB; ++k) {
+            float* p = P + ((int64_t)k * s.n + ky) * 2 * s.mp;
+            if (Half) {
+                const v16 wr = splat(phase_col[2 * ky]), wi = splat(phase_col[2 * ky + 1]);
+                for (int b = 0; b < MB; ++b) {
+                    const v16 sr = xr_acc[k][b] + zr_acc[k][b], si = xi_acc[k][b] + zi_acc[k][b];
+                    store(p + 16 * b, xr_acc[k][b] - zr_acc[k][b]);
+                    store(p + s.mp + 16 * b, xi_acc[k][b] - zi_acc[k][b]);
+                    store(p + M + 16 * b, wr * sr - wi * si);
+                    store(p + s.mp + M + 16 * b, wr * si + wi * sr);
+                }
+            } else {
+                for (int b = 0; b < MB; ++b) {
+                    store(p + 16 * b, xr_acc[k][b] + zr_acc[k][b]);
+                    store(p + s.mp + 16 * b, xi_acc[k][b] + zi_acc[k][b]);
+                }
+            }
+        }
+    }
+}
+
+// R[r][kx][plane][mp] = sum_ky E[r][ky] P[ky][plane][mp] for r < rp (E planar: er, ei (rp, n)); R points at
+// column kx, rows lie nx columns apart (so that the columns step reads each row's kx in sequence).
+template <int MB>
+void rows(const float* P, const float* er, const float* ei, const Sizes& s, float* R) {
+    const int M = s.mp;
+    for (int r0 = 0; r0 < s.rp; r0 += 4) {
+        v16 rr[4][MB], ri[4][MB];
+        for (int r = 0; r < 4; ++r)
+            for (int b = 0; b < MB; ++b) rr[r][b] = ri[r][b] = v16{};
+        for (int ky = 0; ky < s.n; ++ky) {
+            const float* p = P + (int64_t)ky * 2 * M;
+            v16 pr[MB], pi[MB];
+            for (int b = 0; b < MB; ++b) { pr[b] = load(p + 16 * b); pi[b] = load(p + M + 16 * b); }
+            for (int r = 0; r < 4; ++r) {
+                const v16 xr = splat(er[(r0 + r) * s.n + ky]), xi = splat(ei[(r0 + r) * s.n + ky]);
+                for (int b = 0; b < MB; ++b) {
+                    rr[r][b] += xr * pr[b];
+                    rr[r][b] -= xi * pi[b];
+                    ri[r][b] += xr * pi[b];
+                    ri[r][b] += xi * pr[b];
+                }
+            }
+        }
+        for (int r = 0; r < 4; ++r) {
+            float* o = R + (int64_t)(r0 + r) * s.nx * 2 * M;
+            for (int b = 0; b < MB; ++b) { store(o + 16 * b, rr[r][b]); store(o + M + 16 * b, ri[r][b]); }
+        }
+    }
+}
+
+// out[m][r][q] = sum_kx Rr[r][kx][m] Gr[kx][q] + Ri[r][kx][m] Gi[kx][q] (Gi holds -Im G), m < n_theta.
+template <int QB>
+void columns(const float* R, const float* gr, const float* gi, const Sizes& s, float* out) {
+    const int M = s.mp;
+    for (int r = 0; r < s.nt; ++r) {
+        for (int m0 = 0; m0 < s.nth; m0 += 8) {
+            v16 acc[8][QB];
+            for (int j = 0; j < 8; ++j)
+                for (int b = 0; b < QB; ++b) acc[j][b] = v16{};
+            for (int kx = 0; kx < s.nx; ++kx) {
+                const float* x = R + ((int64_t)r * s.nx + kx) * 2 * M + m0;
+                v16 g_r[QB], g_i[QB];
+                for (int b = 0; b < QB; ++b) {
+                    g_r[b] = load(gr + kx * s.qp + 16 * b);
+                    g_i[b] = load(gi + kx * s.qp + 16 * b);
+                }
+                for (int j = 0; j < 8; ++j) {
+                    const v16 xr = splat(x[j]), xi = splat(x[M + j]);
+                    for (int b = 0; b < QB; ++b) {
+                        acc[j][b] += xr * g_r[b];
+                        acc[j][b] += xi * g_i[b];
+                    }
+                }
+            }
+            const int count = s.nth - m0 < 8 ? s.nth - m0 : 8;
+            for (int j = 0; j < count; ++j) {
+                float* o = out + ((int64_t)(m0 + j) * s.nt + r) * s.nt;
+                for (int b = 0; b < QB; ++b) store_first(o + 16 * b, acc[j][b], s.nt - 16 * b);
+            }
+        }
+    }
+}
+
+typedef void (*ContractFn)(const float* const*, const float*, const float*, int, const Sizes&, float*);
+typedef void (*RowsFn)(const float*, const float*, const float*, const Sizes&, float*);
+typedef void (*ColumnsFn)(const float*, const float*, const float*, const Sizes&, float*);
+
+template <bool Half, int MB>
+ContractFn contract_for(int kb) {
+    switch (kb) {
+        case 1: return contract<1, MB, Half>;
+        case 2: return contract<2, MB, Half>;
+        case 3: return contract<3, MB, Half>;
+        default: return contract<4, MB, Half>;
+    }
+}
+
+template <bool Half>
+ContractFn contract_for(int kb, int mb) {
+    switch (mb) {
+        case 1: return contract_for<Half, 1>(kb);
+        case 2: return contract_for<Half, 2>(kb);
+        case 3: return contract_for<Half, 3>(kb);
+        case 4: return contract_for<Half, 4>(kb);
+        default: return nullptr;
+    }
+}
+
+RowsFn rows_for(int mb) {
+    switch (mb) {
+        case 1: return rows<1>;
+        case 2: return rows<2>;
+        case 3: return rows<3>;
+        case 4: return rows<4>;
+        default: return nullptr;
+    }
+}
+
+ColumnsFn columns_for(int qb) {
+    switch (qb) {
+        case 1: return columns<1>;
+        case 2: return columns<2>;
+        case 3: return columns<3>;
+        case 4: return columns<4>;
+        default: return nullptr;
+    }
+}
+
+}  // namespace
+
+// Score volumes of pairs j0 .. j1 - 1: pair j matches aerial row aerial_index[j] of the aerial spectra
+// `aerial` (rows of n x nx x c complex, ky-major) with the templates of query query_index[j] (pairs of one
+// query must be adjacent to share work). Templates: (Q, nx, 2, n, c, mt) planar; phase (nx, n, 2), only in
+// half mode; inv_rows (2, rp, n); inv_cols (2, nx, qp); out (J, n_theta, n_t, n_t).
+// Returns 0, or 1 when the sizes are outside what the kernel was built for (the caller checks first).
+extern "C" int cbev_match_pairs(const float* aerial, int64_t aerial_stride, const int64_t* aerial_index,
+                                const int64_t* query_index, int64_t j0, int64_t j1, const float* templates,
+                                int64_t template_stride, const float* phase, const float* inv_rows,
+                                const float* inv_cols, float* out, int c, int n, int nt, int nth, int mt,
+                                int half, int block) {
+    const int nx = n / 2 + 1;
+    Sizes s{c, n, nx, nt, nth, mt, half ? 2 * mt : mt, (nt + 3) / 4 * 4, (nt + 15) / 16 * 16,
+            aerial_stride, (int64_t)nx * c * 2};
+    if (mt % 16 || s.mp > 64 || s.qp > 64 || block < 1 || (half && 2 * mt != nth) || (!half && mt < nth)) return 1;
+    RowsFn rows_fn = rows_for(s.mp / 16);
+    ColumnsFn columns_fn = columns_for(s.qp / 16);
+    const float* er = inv_rows;
+    const float* ei = inv_rows + (int64_t)s.rp * n;
+    const float* gr = inv_cols;
+    const float* gi = inv_cols + (int64_t)nx * s.qp;
+    const int64_t p_size = (int64_t)n * 2 * s.mp, r_size = (int64_t)nx * s.rp * 2 * s.mp;
+    const int64_t out_size = (int64_t)nth * nt * nt;
+    thread_local std::vector<float> p_buf, r_buf;  // reused across calls: no fresh pages per call
+    if ((int64_t)p_buf.size() < 4 * p_size) p_buf.resize(4 * p_size);
+    if ((int64_t)r_buf.size() < block * r_size) r_buf.resize(block * r_size);
+
+    for (int64_t b0 = j0; b0 < j1;) {
+        int64_t b1 = b0 + 1;  // a block: up to `block` adjacent pairs of one query
+        while (b1 < j1 && b1 - b0 < block && query_index[b1] == query_index[b0]) ++b1;
+        const float* t_query = templates + query_index[b0] * template_stride;
+        for (int kx = 0; kx < nx; ++kx) {
+            const float* t_col = t_query + (int64_t)kx * 2 * n * c * mt;
+            const float* phase_col = half ? phase + (int64_t)kx * n * 2 : nullptr;
+            for (int64_t g0 = b0; g0 < b1; g0 += 4) {
+                const int kb = b1 - g0 < 4 ? (int)(b1 - g0) : 4;
+                const float* a[4];
+                for (int k = 0; k < kb; ++k) a[k] = aerial + aerial_index[g0 + k] * aerial_stride;
+                ContractFn fn = half ? contract_for<true>(kb, mt / 16) : contract_for<false>(kb, mt / 16);
+                if (!fn) return 1;
+                fn(a, t_col, phase_col, kx, s, p_buf.data());
+                for (int k = 0; k < kb; ++k)
+                    rows_fn(p_buf.data() + k * p_size, er, ei, s,
+                            r_buf.data() + (g0 - b0 + k) * r_size + (int64_t)kx * 2 * s.mp);
+            }
+        }
+        for (int64_t j = b0; j < b1; ++j) columns_fn(r_buf.data() + (j - b0) * r_size, gr, gi, s, out + j * out_size);
+        b0 = b1;
+    }
+    return 0;
+}

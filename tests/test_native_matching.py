@@ -1,0 +1,135 @@
+"""The fused CPU matching kernel: the PyTorch path as its reference, when it is used, how it is built."""
+from __future__ import annotations
+
+import warnings
+
+import pytest
+import torch
+
+from cbev.models import matching, native_matching
+from cbev.models.matching import (aerial_spectrum, correlate_candidates, correlate_pairwise, score_volume,
+                                  score_volume_pairwise, template_spectrum)
+
+
+def _maps(seed: int, q: int, a: int, c: int, l_A: int, l_B: int):
+    g = torch.Generator().manual_seed(seed)
+    return (torch.randn(a, c, l_A, l_A, generator=g), torch.randn(q, c, l_B, l_B, generator=g),
+            (torch.rand(q, 1, l_B, l_B, generator=g) > 0.3).float())
+
+
+@pytest.mark.parametrize("l_A,l_B,n_t,n_theta,c", [
+    (48, 19, 28, 32, 8),   # the paper's VIGOR geometry (fewer channels): 180-degree pairs
+    (20, 8, 9, 32, 3),     # pairs with an even template and odd n_t
+    (24, 9, 8, 16, 5),     # the synthetic default's geometry, all slices contracted
+    (40, 6, 33, 3, 2),     # three output vectors per row, odd n_theta
+])
+def test_native_equals_torch_path(l_A, l_B, n_t, n_theta, c):
+    f_aerial, f_bev, mask = _maps(0, 3, 7, c, l_A, l_B)
+    spectra = aerial_spectrum(f_aerial, l_B, n_t)
+    native = template_spectrum(f_bev, mask, n_theta, l_A, n_t, kernel="native")
+    gemm = template_spectrum(f_bev, mask, n_theta, l_A, n_t, kernel="torch")
+    assert native.native is not None and native.native.half == (n_theta % 32 == 0) and gemm.native is None
+    idx = torch.tensor([[6, 0, 2, 2, 5], [1, 3, 4, 0, 6], [5, 5, 5, 1, 2]])
+    for out, ref in ((correlate_candidates(spectra, native, index=idx), correlate_candidates(spectra, gemm, index=idx)),
+                     (correlate_candidates(spectra[idx], native), correlate_candidates(spectra[idx], gemm)),
+                     (correlate_pairwise(spectra, native), correlate_pairwise(spectra, gemm))):
+        torch.testing.assert_close(out, ref, rtol=0, atol=2e-6 * ref.abs().max().item())
+
+
+def test_results_do_not_depend_on_the_thread_count():
+    f_aerial, f_bev, mask = _maps(1, 2, 9, 4, 30, 11)
+    threads = torch.get_num_threads()
+    try:
+        out = []
+        for n in (1, 2, 3):
+            torch.set_num_threads(n)
+            out.append(score_volume_pairwise(f_aerial, f_bev, mask, 32, 12, kernel="native"))
+    finally:
+        torch.set_num_threads(threads)
+    assert all(torch.equal(o, out[0]) for o in out[1:])
+
+
+def test_auto_uses_the_kernel_only_without_gradients():
+    f_aerial, f_bev, mask = _maps(2, 2, 2, 3, 16, 5)
+    with torch.no_grad():
+        assert template_spectrum(f_bev, mask, 8, 16, 6).native is not None
+    b = f_bev.clone().requires_grad_()
+    assert template_spectrum(b, mask, 8, 16, 6).native is None
+    a = f_aerial.clone().requires_grad_()
+    score_volume(a, f_bev, mask, 8, 6).sum().backward()  # the aerial side alone needs the gradient
+    assert a.grad is not None and a.grad.abs().sum() > 0
+    with pytest.raises(ValueError, match="no backward"):
+        template_spectrum(b, mask, 8, 16, 6, kernel="native")
+    with pytest.raises(ValueError, match="record no gradient"):
+        correlate_pairwise(aerial_spectrum(a, 5, 6), template_spectrum(f_bev, mask, 8, 16, 6, kernel="native"))
+    # Sizes it is not built for, other dtypes and the inner-product case go to the PyTorch path.
+    assert template_spectrum(f_bev, mask, 65, 16, 6).native is None
+    assert template_spectrum(f_bev.double(), mask, 8, 16, 6).native is None
+    assert template_spectrum(f_bev, mask, 8, 16, 1).native is None
+    with pytest.raises(ValueError, match="n_theta and n_t up to 64"):
+        template_spectrum(f_bev, mask, 65, 16, 6, kernel="native")
+    with pytest.raises(ValueError, match="must be 'auto', 'native' or 'torch'"):
+        template_spectrum(f_bev, mask, 8, 16, 6, kernel="fast")
+
+
+def test_native_templates_need_cpu_float32_spectra():
+    f_aerial, f_bev, mask = _maps(3, 1, 2, 2, 12, 5)
+    tmpl = template_spectrum(f_bev, mask, 4, 12, 4, kernel="native")
+    spectra = aerial_spectrum(f_aerial.double(), 5, 4)
+    with pytest.raises(ValueError, match="complex64 aerial spectra on the CPU"):
+        correlate_pairwise(spectra, tmpl)
+
+
+def test_cbev_native_0_turns_the_kernel_off(monkeypatch):
+    _, f_bev, mask = _maps(4, 1, 1, 2, 12, 5)
+    monkeypatch.setenv("CBEV_NATIVE", "0")
+    assert template_spectrum(f_bev, mask, 4, 12, 4).native is None
+    monkeypatch.setenv("CBEV_NATIVE", "yes")
+    with pytest.raises(ValueError, match="CBEV_NATIVE"):
+        template_spectrum(f_bev, mask, 4, 12, 4)
+
+
+@pytest.fixture
+def fresh_build(monkeypatch, tmp_path):
+    """A private cache and no loaded library; the real one is restored afterwards."""
+    monkeypatch.setenv("CBEV_CACHE_DIR", str(tmp_path))
+    native_matching._load.cache_clear()
+    native_matching._warn_once.cache_clear()
+    yield tmp_path
+    native_matching._load.cache_clear()
+    native_matching._warn_once.cache_clear()
+
+
+def test_build_is_cached_and_leaves_no_temporaries(fresh_build):
+    lib = native_matching.build()
+    assert lib.parent == fresh_build / "native" and lib.stat().st_size > 0
+    mtime = lib.stat().st_mtime_ns
+    assert native_matching.build() == lib and lib.stat().st_mtime_ns == mtime
+    assert [p.name for p in lib.parent.iterdir()] == [lib.name]
+
+
+def test_a_failing_compiler_falls_back_with_one_warning(fresh_build, monkeypatch):
+    _, f_bev, mask = _maps(5, 1, 1, 2, 12, 5)
+    monkeypatch.setenv("CXX", "false")  # a compiler that always fails
+    with pytest.warns(RuntimeWarning, match="PyTorch path") as record:
+        assert template_spectrum(f_bev, mask, 4, 12, 4).native is None
+        assert template_spectrum(f_bev, mask, 4, 12, 4).native is None
+    assert len([w for w in record if "PyTorch path" in str(w.message)]) == 1
+    assert list((fresh_build / "native").iterdir()) == []  # no half-written library
+    monkeypatch.setenv("CBEV_NATIVE", "1")
+    with pytest.raises(native_matching.NativeUnavailable, match="false failed on .*match_kernel.cpp"):
+        template_spectrum(f_bev, mask, 4, 12, 4)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(native_matching.NativeUnavailable):
+            template_spectrum(f_bev, mask, 4, 12, 4, kernel="native")
+
+
+def test_native_constants_follow_the_inverse_matrices():
+    # The kernel's padded planar constants hold the PyTorch path's partial inverse DFT matrices.
+    rows, cols, phase = matching._native_constants(46, 19, 28)
+    e, g = matching._inverse_matrices(46, 28, torch.complex64, torch.device("cpu"))
+    assert rows.shape == (2, 28, 46) and cols.shape == (2, 24, 32) and phase.shape == (24, 46, 2)
+    torch.testing.assert_close(torch.complex(rows[0], rows[1]), e)
+    torch.testing.assert_close(torch.complex(cols[0, :, :28], -cols[1, :, :28]), g)
+    assert cols[:, :, 28:].abs().max() == 0
