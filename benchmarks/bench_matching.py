@@ -4,20 +4,24 @@ One query against k candidates (default 100) whose aerial spectra are precompute
 VIGOR (c = 32, l_A = 48, l_B = 19, n_t = 28) and CVUSA / CVACT (c = 32, l_A = l_B = 48, n_t = 1, the
 inner-product path), each with n_theta = 1 and 32, float32 on 2 threads. Timed per query, divided by k:
   fft           template_spectrum (rotations + transform of the query's BEV), then correlate_candidates
-                with the candidates' indices (gathers their spectra chunk by chunk)
+                with the candidates' indices: what evaluation runs (the fused kernel where it is available)
+  fft_torch     the same through the PyTorch path (batched GEMMs; what training and GPUs run)
   direct        rotate_templates, gathering the candidates' aerial maps, F.conv2d with all rotated templates, crop
   fft_template  the per-query part of fft alone (included in fft)
 The methods alternate --repeat times; the median (and the minimum) wall time is reported, every run is in
-the CSV, and so is the median process CPU time (both threads), which other processes on a shared machine
+the CSV, and so is the median process CPU time (all threads), which other processes on a shared machine
 inflate much less. Only ratios measured in the same run are meaningful.
 
 Flops per candidate. Floor: what the Fourier method cannot avoid, divided by the sgemm rate measured in
-the same run (one 1024^3 float32 matmul): the channel contraction, 8 c n_theta real flops per frequency
-(a complex multiply-add is 8 real flops) over N (N/2 + 1) frequencies, plus inverse FFTs at 5 M log2 M
-flops per complex length-M transform, N/2 + 1 column transforms and n_t half-cost real row transforms per
-rotation; the per-query template transform is left out. Executed (fft rows): the contraction plus the two
-complex GEMMs that synthesise the kept window, 8 n_theta n_t (N/2 + 1) (N + n_t). The inner-product path
-counts 2 c l_B^2 n_theta; direct correlation 2 c l_B^2 (l_A - l_B + 1)^2 n_theta.
+the same run (one 1024^3 float32 matmul): the channel contraction, 8 c flops (a complex multiply-add) per
+frequency over N (N/2 + 1) frequencies for each slice, or for each pair of slices 180 degrees apart when
+n_theta is even (a turned real template's spectrum is the conjugate of the unturned one's, up to a phase),
+plus inverse FFTs at 5 M log2 M flops per complex length-M transform, N/2 + 1 column transforms and n_t
+half-cost real row transforms per slice; the per-query template transform is left out. Executed: the
+multiply-adds the implementation runs, padding included (fused kernel: contraction, n_t-row synthesis,
+column synthesis; PyTorch path: the contraction GEMM and the two complex GEMMs of the kept window,
+8 n_theta n_t (N/2 + 1) (N + n_t)). The inner-product path counts 2 c l_B^2 n_theta; direct correlation
+2 c l_B^2 (l_A - l_B + 1)^2 n_theta.
 
     python benchmarks/bench_matching.py --csv out.csv
 """
@@ -46,6 +50,7 @@ from tabulate import tabulate
 
 from cbev.io import write_csv
 from cbev.malloc import keep_freed_memory
+from cbev.models import native_matching
 from cbev.models.matching import (aerial_spectrum, correlate_candidates, match_geometry, rotate_templates,
                                   template_spectrum)
 
@@ -71,19 +76,37 @@ def floor_flops(case: Case) -> float:
         return 2.0 * case.c * case.l_B ** 2 * case.n_theta
     n = g.fft_size
     nx = n // 2 + 1
-    contraction = 8.0 * case.c * case.n_theta * n * nx
+    contracted = case.n_theta // 2 if case.n_theta % 2 == 0 else case.n_theta
+    contraction = 8.0 * case.c * contracted * n * nx
     ffts = case.n_theta * (nx * 5 * n * math.log2(n) + case.n_t * 2.5 * n * math.log2(n))
     return contraction + ffts
 
 
-def executed_flops(case: Case) -> float:
-    """Real flops per candidate of the GEMMs correlate_candidates runs (contraction, row and column synthesis)."""
+def _pad(x: int, to: int) -> int:
+    return -(-x // to) * to
+
+
+def executed_flops(case: Case, native: bool) -> float:
+    """Real flops per candidate that correlate_candidates executes (padding included), fused kernel or not."""
     g = match_geometry(case.l_A, case.l_B, case.n_t)
     if g.inner:
         return 2.0 * case.c * case.l_B ** 2 * case.n_theta
-    n = g.fft_size
+    n, nt = g.fft_size, case.n_t
     nx = n // 2 + 1
-    return 8.0 * case.n_theta * (case.c * n * nx + case.n_t * n * nx + case.n_t * nx * case.n_t)
+    if not native:
+        return 8.0 * case.n_theta * (case.c * n * nx + nt * n * nx + nt * nx * nt)
+    half = native_matching.half_mode(case.n_theta)
+    columns = case.n_theta if half else _pad(case.n_theta, 16)  # product columns of the kernel
+    contracted = columns // 2 if half else columns
+    return (8.0 * case.c * contracted * n * nx + 8.0 * columns * _pad(nt, 4) * n * nx
+            + 4.0 * _pad(case.n_theta, 8) * nt * nx * _pad(nt, 16))
+
+
+def uses_native(case: Case) -> bool:
+    """Whether `fft` (template_spectrum's default kernel) runs the fused kernel for this case on the CPU."""
+    with torch.no_grad():
+        return template_spectrum(torch.zeros(1, case.c, case.l_B, case.l_B), None, case.n_theta, case.l_A,
+                                 case.n_t).native is not None
 
 
 def direct_flops(case: Case) -> float:
@@ -116,6 +139,10 @@ def run_case(case: Case, k: int, database: int, repeat: int, seed: int) -> dict[
         tmpl = template_spectrum(f_bev, mask, case.n_theta, case.l_A, case.n_t)
         return correlate_candidates(spectra, tmpl, index=idx)
 
+    def fft_torch() -> torch.Tensor:
+        tmpl = template_spectrum(f_bev, mask, case.n_theta, case.l_A, case.n_t, kernel="torch")
+        return correlate_candidates(spectra, tmpl, index=idx)
+
     def direct() -> torch.Tensor:
         templates, _ = rotate_templates(f_bev, mask, case.n_theta)
         full = F.conv2d(f_aerial[idx[0]], templates[0])
@@ -126,13 +153,15 @@ def run_case(case: Case, k: int, database: int, repeat: int, seed: int) -> dict[
         return template_spectrum(f_bev, mask, case.n_theta, case.l_A, case.n_t)
 
     with torch.no_grad():
-        ref, out = direct(), fft()  # warm-up and a correctness check of the timed code
-        err = (out - ref).abs().max().item() / ref.abs().max().item()
-        if err > 1e-4:
-            raise RuntimeError(f"{case}: Fourier and direct volumes differ by {err:.2e} (relative)")
+        ref = direct()
+        for fn in (fft, fft_torch):  # warm-up and a correctness check of the timed code
+            err = (fn() - ref).abs().max().item() / ref.abs().max().item()
+            if err > 1e-4:
+                raise RuntimeError(f"{case}: {fn.__name__} and direct volumes differ by {err:.2e} (relative)")
         times: dict[str, list[float]] = {}
         for _ in range(repeat):
-            for name, fn in (("fft", fft), ("direct", direct), ("fft_template", template_only)):
+            for name, fn in (("fft", fft), ("fft_torch", fft_torch), ("direct", direct),
+                             ("fft_template", template_only)):
                 t0, c0 = time.perf_counter(), time.process_time()
                 fn()
                 times.setdefault(name, []).append(time.perf_counter() - t0)
@@ -159,31 +188,36 @@ def main(argv: list[str] | None = None) -> None:
         med = {name: statistics.median(ts) * 1e3 / args.candidates for name, ts in times.items()}
         best = {name: min(ts) * 1e3 / args.candidates for name, ts in times.items()}
         floor_f = floor_flops(case)
-        flops = {"fft": executed_flops(case), "direct": direct_flops(case), "fft_template": float("nan")}
+        native = uses_native(case)
+        flops = {"fft": executed_flops(case, native), "fft_torch": executed_flops(case, False),
+                 "direct": direct_flops(case), "fft_template": float("nan")}
         common = dict(case=f"{case.name} n_theta={case.n_theta}", n_theta=case.n_theta, c=case.c, l_A=case.l_A,
                       l_B=case.l_B, n_t=case.n_t, candidates=args.candidates)
-        for method in ("fft", "direct", "fft_template"):
-            direct = method == "direct"
-            rows.append(dict(common, method=method, ms_per_candidate=med[method], min_ms_per_candidate=best[method],
+        for method in ("fft", "fft_torch", "direct", "fft_template"):
+            timed = method in ("fft", "fft_torch")
+            rows.append(dict(common, method=method, kernel=("native" if native else "torch") if method == "fft"
+                             else "torch" if method == "fft_torch" else "",
+                             ms_per_candidate=med[method], min_ms_per_candidate=best[method],
                              cpu_ms_per_candidate=med[method + "_cpu"], ms_per_query=med[method] * args.candidates,
-                             direct_over_fft=med["direct"] / med["fft"] if direct else float("nan"),
-                             direct_over_fft_cpu=med["direct_cpu"] / med["fft_cpu"] if direct else float("nan"),
+                             direct_over=med["direct"] / med[method] if timed else float("nan"),
+                             direct_over_cpu=med["direct_cpu"] / med[method + "_cpu"] if timed else float("nan"),
                              gflops_per_candidate=flops[method] / 1e9,
                              runs_ms_per_candidate=" ".join(f"{t * 1e3 / args.candidates:.4g}" for t in times[method])))
         floor_ms = floor_f / rate * 1e3
-        rows.append(dict(common, method="floor", ms_per_candidate=floor_ms, min_ms_per_candidate=floor_ms,
+        rows.append(dict(common, method="floor", kernel="", ms_per_candidate=floor_ms, min_ms_per_candidate=floor_ms,
                          cpu_ms_per_candidate=float("nan"), ms_per_query=floor_ms * args.candidates,
-                         direct_over_fft=float("nan"), direct_over_fft_cpu=float("nan"),
+                         direct_over=float("nan"), direct_over_cpu=float("nan"),
                          gflops_per_candidate=floor_f / 1e9, runs_ms_per_candidate=""))
     frame = pd.DataFrame(rows)
-    shown = frame[["case", "method", "ms_per_candidate", "min_ms_per_candidate", "cpu_ms_per_candidate",
-                   "direct_over_fft", "direct_over_fft_cpu", "gflops_per_candidate"]]
+    shown = frame[["case", "method", "kernel", "ms_per_candidate", "min_ms_per_candidate", "cpu_ms_per_candidate",
+                   "direct_over", "direct_over_cpu", "gflops_per_candidate"]]
     load = open("/proc/loadavg").read().split()[0] if Path("/proc/loadavg").exists() else "?"
     print(f"float32, {args.threads} threads, k = {args.candidates} candidates, median (and min) of {args.repeat} "
           f"alternating runs; sgemm {rate / 1e9:.1f} GFLOP/s measured now (floor = counted flops / this rate); "
           f"load average {load}")
-    print("fft = template spectrum + candidate gather + correlate, per query / k; fft_template = its per-query part; "
-          "cpu = process CPU time; gflops = executed (fft, direct) or counted floor")
+    print("fft = template spectrum + correlate with the candidates' indices, per query / k (kernel: fused native "
+          "kernel or PyTorch path); fft_torch = the same on the PyTorch path; fft_template = the per-query part; "
+          "direct_over = direct time / this method's; cpu = process CPU time; gflops = executed or counted floor")
     print(tabulate(shown, headers="keys", tablefmt="github", showindex=False, floatfmt=".4g"))
     if args.csv:
         write_csv(frame, args.csv)

@@ -27,7 +27,17 @@ def test_flop_floor_hand_computed(bench_matching):
     # contraction 8 c n_theta n (n/2 + 1) + column iFFTs (n/2 + 1) 5 n log2 n + row iFFTs n_t 2.5 n log2 n
     assert one == pytest.approx(8 * 32 * 46 * 24 + 24 * 5 * 46 * math.log2(46) + 28 * 2.5 * 46 * math.log2(46))
     assert one == pytest.approx(330899.9315, rel=1e-9)
-    assert bench_matching.floor_flops(case("vigor", 32, 48, 19, 28, 32)) == pytest.approx(32 * 330899.9315, rel=1e-9)
+    # Even n_theta: slices 180 degrees apart share one contraction (16 pairs), every slice its inverse FFTs.
+    contraction = 8 * 32 * 46 * 24
+    assert bench_matching.floor_flops(case("vigor", 32, 48, 19, 28, 32)) == pytest.approx(
+        16 * contraction + 32 * (330899.9315 - contraction), rel=1e-9)
+    # Executed by the fused kernel at n_theta = 32: contraction of 16 pairs, 28 rows x 32 product columns of
+    # the row synthesis, columns step over 24 kx with 28 output columns padded to 32.
+    assert bench_matching.executed_flops(case("vigor", 32, 48, 19, 28, 32), True) == \
+        16 * contraction + 8 * 32 * 28 * 46 * 24 + 4 * 32 * 28 * 24 * 32
+    # PyTorch path: contraction and the two complex GEMMs of the kept window, 8 n_theta n_t nx (n + n_t).
+    assert bench_matching.executed_flops(case("vigor", 32, 48, 19, 28, 32), False) == \
+        32 * contraction + 8 * 32 * 28 * 24 * (46 + 28)
     # Direct correlation: 2 c l_B^2 per offset, (48 - 19 + 1)^2 = 900 offsets per rotation.
     assert bench_matching.direct_flops(case("vigor", 32, 48, 19, 28, 1)) == 20_793_600
     # CVUSA (l_B = l_A, n_t = 1): one inner product of 32 x 48 x 48 values per rotation.
@@ -151,12 +161,16 @@ def test_quick_run_writes_results(quick_run):
         ms = f_a + get["vigor aerial spectrum"] + get[f"vigor n_theta={n_theta} fft"]
         assert get[f"time per km^2, n_theta={n_theta}"] == pytest.approx(ms, rel=1e-9)
         assert get[f"US land area, n_theta={n_theta}"] == pytest.approx(ms * 9.15e6 / 3.6e6, rel=1e-9)
-        assert get[f"vigor n_theta={n_theta} fft/direct"] == pytest.approx(
-            get[f"vigor n_theta={n_theta} fft"] / get[f"vigor n_theta={n_theta} direct"], rel=1e-9)
+        for method in ("fft", "fft_torch"):
+            assert get[f"vigor n_theta={n_theta} {method}/direct"] == pytest.approx(
+                get[f"vigor n_theta={n_theta} {method}"] / get[f"vigor n_theta={n_theta} direct"], rel=1e-9)
     assert get["matching operations per km^2"] == pytest.approx(0.900844, rel=1e-6)
     matching = pd.read_csv(tmp / "bench" / "matching.csv")
-    assert set(matching.method) == {"fft", "direct", "fft_template", "aerial_spectrum", "floor"}
-    assert len(matching) == 5 * 4  # 4 cases (VIGOR, CVUSA x n_theta 1, 32)
+    assert set(matching.method) == {"fft", "fft_torch", "direct", "fft_template", "aerial_spectrum", "floor"}
+    assert len(matching) == 6 * 4  # 4 cases (VIGOR, CVUSA x n_theta 1, 32)
+    # The fused kernel runs where evaluation would use it: VIGOR sizes with n_theta = 32 on the CPU.
+    notes = frame.set_index("name").notes
+    assert "fused native kernel" in notes["vigor n_theta=32 fft"] and "PyTorch path" in notes["vigor n_theta=1 fft"]
     machine = pd.read_csv(tmp / "bench" / "machine.csv", keep_default_na=False).set_index("key").value
     assert machine["device"] == "cpu" and machine["setting_quick"] == "True"
 

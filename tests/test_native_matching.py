@@ -64,6 +64,8 @@ def test_auto_uses_the_kernel_only_without_gradients():
         correlate_pairwise(aerial_spectrum(a, 5, 6), template_spectrum(f_bev, mask, 8, 16, 6, kernel="native"))
     # Sizes it is not built for, other dtypes and the inner-product case go to the PyTorch path.
     assert template_spectrum(f_bev, mask, 65, 16, 6).native is None
+    assert template_spectrum(f_bev, mask, 2, 16, 6).native is None  # few slices: the PyTorch path is faster
+    assert template_spectrum(f_bev, mask, 2, 16, 6, kernel="native").native is not None
     assert template_spectrum(f_bev.double(), mask, 8, 16, 6).native is None
     assert template_spectrum(f_bev, mask, 8, 16, 1).native is None
     with pytest.raises(ValueError, match="n_theta and n_t up to 64"):

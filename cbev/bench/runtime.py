@@ -268,10 +268,11 @@ def time_matching(case, k: int, database: int, repeat: int, seed: int,
                   device: str | torch.device) -> dict[str, list[float]]:
     """Seconds per query (one query, k candidates of a database with precomputed spectra) of:
 
-    fft: template_spectrum + candidate gather + correlate_candidates; direct: rotate_templates + gather +
-    F.conv2d with all rotated templates + crop to the n_t x n_t offsets; fft_template: the per-query part
-    of fft; aerial_spectrum: the spectra of the k candidates (paid once per aerial when precomputed).
-    Checks first that both paths give the same volume.
+    fft: template_spectrum + correlate_candidates with the candidates' indices, as evaluation runs them
+    (the fused kernel where it applies); fft_torch: the same on the PyTorch path; direct: rotate_templates +
+    gather + F.conv2d with all rotated templates + crop to the n_t x n_t offsets; fft_template: the
+    per-query part of fft; aerial_spectrum: the spectra of the k candidates (paid once per aerial when
+    precomputed). Checks first that every path gives the direct volume.
     """
     device = torch.device(device)
     c, l_a, l_b, n_t, n_theta = case.c, case.l_A, case.l_B, case.n_t, case.n_theta
@@ -292,14 +293,17 @@ def time_matching(case, k: int, database: int, repeat: int, seed: int,
         spectra = aerial_spectrum(f_aerial, l_b, n_t)
         fns = {"fft": lambda: correlate_candidates(spectra, template_spectrum(f_bev, mask, n_theta, l_a, n_t),
                                                    index=idx),
+               "fft_torch": lambda: correlate_candidates(
+                   spectra, template_spectrum(f_bev, mask, n_theta, l_a, n_t, kernel="torch"), index=idx),
                "direct": direct,
                "fft_template": lambda: template_spectrum(f_bev, mask, n_theta, l_a, n_t),
                "aerial_spectrum": lambda: aerial_spectrum(f_aerial[idx[0]], l_b, n_t)}
-        ref, out = direct(), fns["fft"]()
-        err = ((out - ref).abs().max() / ref.abs().max()).item()
-        # cuDNN convolutions run in TF32 by default (10-bit mantissa); the CPU is float32 throughout.
-        if err > (5e-3 if device.type == "cuda" else 1e-4):
-            raise RuntimeError(f"{case}: Fourier and direct volumes differ by {err:.2e} (relative)")
+        ref = direct()
+        for name in ("fft", "fft_torch"):
+            err = ((fns[name]() - ref).abs().max() / ref.abs().max()).item()
+            # cuDNN convolutions run in TF32 by default (10-bit mantissa); the CPU is float32 throughout.
+            if err > (5e-3 if device.type == "cuda" else 1e-4):
+                raise RuntimeError(f"{case}: {name} and direct volumes differ by {err:.2e} (relative)")
         return time_alternating(fns, repeat, device)
 
 
@@ -563,8 +567,10 @@ def run(settings: Settings, progress: Callable[[str], None] | None = None) -> Re
         times = time_matching(case, k, settings.matching_database, settings.matching_repeat, settings.seed, device)
         ms = {name: _median(t) * 1e3 / k for name, t in times.items()}
         floor = bm.floor_flops(case)
-        flops = {"fft": bm.executed_flops(case), "direct": bm.direct_flops(case),
-                 "fft_template": float("nan"), "aerial_spectrum": float("nan")}
+        native = device.type == "cpu" and bm.uses_native(case)
+        kernel = "fused native kernel" if native else "PyTorch path"
+        flops = {"fft": bm.executed_flops(case, native), "fft_torch": bm.executed_flops(case, False),
+                 "direct": bm.direct_flops(case), "fft_template": float("nan"), "aerial_spectrum": float("nan")}
         label = f"{case.name} n_theta={case.n_theta}"
         geometry = f"c {case.c}, l_A {case.l_A}, l_B {case.l_B}, n_t {case.n_t}, k {k}"
         for method, t in times.items():
@@ -579,13 +585,17 @@ def run(settings: Settings, progress: Callable[[str], None] | None = None) -> Re
         paper = PAPER["match_ms"].get(case.n_theta) if case.name == "vigor" else None
         rows += [
             _row("matching", f"{label} fft", ms["fft"], "ms/candidate", dev, paper,
-                 f"{geometry}; runs {_runs(times['fft'], 1e3 / k)}"),
+                 f"{geometry}; {kernel}; runs {_runs(times['fft'], 1e3 / k)}"),
+            _row("matching", f"{label} fft_torch", ms["fft_torch"], "ms/candidate", dev, None,
+                 f"the PyTorch path (batched GEMMs); runs {_runs(times['fft_torch'], 1e3 / k)}"),
             _row("matching", f"{label} direct", ms["direct"], "ms/candidate", dev, None,
                  f"F.conv2d with the n_theta = {case.n_theta} rotated templates; "
                  f"runs {_runs(times['direct'], 1e3 / k)}"),
             _row("matching", f"{label} floor", floor_ms, "ms/candidate", dev, None,
                  f"{floor / 1e6:.4g} MFLOP at the GEMM rate"),
             _row("matching", f"{label} fft/direct", ms["fft"] / ms["direct"], "ratio", dev, None, "same run"),
+            _row("matching", f"{label} fft_torch/direct", ms["fft_torch"] / ms["direct"], "ratio", dev, None,
+                 "same run"),
             _row("matching", f"{label} fft/floor", ms["fft"] / floor_ms, "ratio", dev, None, "same run"),
         ]
         if case.name == "vigor":
@@ -691,14 +701,16 @@ def _num(value: float, fmt: str = ".4g") -> str:
 
 
 def _flop_table(matching: pd.DataFrame) -> str:
-    rows, nan, methods = [], float("nan"), ("floor", "fft", "direct")
+    rows, nan, methods = [], float("nan"), ("floor", "fft", "fft_torch", "direct")
     for case, part in matching.groupby("case", sort=False):
         by = part.set_index("method")
-        floor, fft, direct = (by["ms_per_candidate"].get(m, nan) for m in methods)
+        floor, fft, fft_torch, direct = (by["ms_per_candidate"].get(m, nan) for m in methods)
         rows.append([case, *(_num(by["gflop_per_candidate"].get(m, nan) * 1e3) for m in methods),
-                     _num(floor), _num(fft), _num(direct), _num(fft / floor, ".3g"), _num(fft / direct, ".3g")])
-    return tabulate(rows, headers=["case", "floor MFLOP", "fft executed MFLOP", "direct MFLOP", "floor ms",
-                                   "fft ms", "direct ms", "fft/floor", "fft/direct"],
+                     _num(floor), _num(fft), _num(fft_torch), _num(direct), _num(fft / floor, ".3g"),
+                     _num(direct / fft, ".3g"), _num(direct / fft_torch, ".3g")])
+    return tabulate(rows, headers=["case", "floor MFLOP", "fft executed MFLOP", "fft_torch executed MFLOP",
+                                   "direct MFLOP", "floor ms", "fft ms", "fft_torch ms", "direct ms", "fft/floor",
+                                   "direct/fft", "direct/fft_torch"],
                     tablefmt="github", disable_numparse=True)
 
 
@@ -725,13 +737,16 @@ def render_markdown(results: Results, rule_times: pd.DataFrame | None, bench_dir
         if section == "matching" and not results.matching.empty:
             out += ["### FLOP floors", "",
                     "Floor: the real flops the Fourier method cannot avoid per candidate, divided by the float32 "
-                    "GEMM rate measured in this run: the channel contraction, 8 c n_theta flops (one complex "
-                    "multiply-add) per frequency over n (n/2 + 1) frequencies of the n x n FFT grid, plus the "
-                    "inverse FFTs at 5 M log2 M flops per complex length-M transform (n/2 + 1 column transforms "
-                    "per rotation, then n_t real row transforms at half that); the per-query template FFTs are "
-                    "left out. The inner-product path (n_t = 1) counts 2 c l_B^2 n_theta, direct correlation "
-                    "2 c l_B^2 (l_A - l_B + 1)^2 n_theta. 'fft executed' counts the GEMMs the implementation "
-                    "runs (benchmarks/bench_matching.py).", "",
+                    "GEMM rate measured in this run: the channel contraction, 8 c flops (one complex "
+                    "multiply-add) per frequency over n (n/2 + 1) frequencies of the n x n FFT grid for each "
+                    "slice, or for each pair of slices 180 degrees apart when n_theta is even (their spectra "
+                    "are conjugates up to a phase), plus the inverse FFTs at 5 M log2 M flops per complex "
+                    "length-M transform (n/2 + 1 column transforms per rotation, then n_t real row transforms "
+                    "at half that); the per-query template FFTs are left out. The inner-product path (n_t = 1) "
+                    "counts 2 c l_B^2 n_theta, direct correlation 2 c l_B^2 (l_A - l_B + 1)^2 n_theta. "
+                    "'executed' counts the multiply-adds each implementation runs, padding included "
+                    "(benchmarks/bench_matching.py); 'fft' is what evaluation runs (the fused kernel on the "
+                    "CPU for n_theta >= 4), 'fft_torch' the PyTorch path.", "",
                     _flop_table(results.matching), ""]
         if section == "estimate":
             out += ["ms per km^2 = ops per km^2 x (F_A + aerial spectrum + matching per candidate), with the "

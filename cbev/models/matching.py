@@ -328,8 +328,9 @@ def template_spectrum(f_bev: Tensor, mask: Tensor | None, n_theta: int, l_A: int
 def use_native(kernel: str, g: MatchGeometry, n_theta: int, dtype: torch.dtype, device: torch.device,
                *inputs: Tensor | None) -> bool:
     """Whether templates go to the fused CPU kernel: FFT mode, float32 on the CPU, sizes it supports, and no
-    gradient to record (it has no backward). kernel "auto" also needs it to build (else the PyTorch path,
-    with one warning); "native" raises where it cannot be used."""
+    gradient to record (it has no backward). kernel "auto" also needs n_theta >= AUTO_MIN_THETA (where it is
+    faster) and the kernel to build (else the PyTorch path, with one warning); "native" raises where it
+    cannot be used."""
     if kernel not in ("auto", "native", "torch"):
         raise ValueError(f"kernel = {kernel!r} must be 'auto', 'native' or 'torch'")
     if kernel == "torch":
@@ -346,7 +347,7 @@ def use_native(kernel: str, g: MatchGeometry, n_theta: int, dtype: torch.dtype, 
             raise ValueError(f"the native matching kernel cannot be used here: {why}")
         native_matching.library()
         return True
-    return why is None and native_matching.enabled()
+    return why is None and n_theta >= native_matching.AUTO_MIN_THETA and native_matching.enabled()
 
 
 @constant_cache

@@ -33,6 +33,9 @@ SOURCE = Path(__file__).with_name("csrc") / "match_kernel.cpp"
 _FLAGS = ["-O3", "-march=native", "-ffp-contract=fast", "-fPIC", "-shared", "-std=c++17"]
 MAX_COLUMNS = 64   # n_theta (padded to 16) and n_t (padded to 16) the kernel is instantiated for
 PAIRS_PER_BLOCK = 8  # pairs of one query that share a template column in L2 (fastest measured at paper sizes)
+# Below 4 slices the rotations padded to a vector of 16 cost more than the fused loops save (measured at the
+# paper's and the synthetic sizes): matching with kernel "auto" then keeps to the PyTorch path.
+AUTO_MIN_THETA = 4
 
 __all__ = ["NativeUnavailable", "enabled", "library", "supports", "half_mode", "NativeTemplates",
            "native_templates", "pack_constants", "match_pairs"]
