@@ -305,8 +305,7 @@ def template_spectrum(f_bev: Tensor, mask: Tensor | None, n_theta: int, l_A: int
             n_rot = n_theta // 2 if native_matching.half_mode(n_theta) else n_theta
             m = None if mask is None else mask.to(dtype)
             rot = _rotate_stacked(f_bev.to(dtype), m, n_theta, n_rot)[:, :, :c].transpose(0, 1)
-            ex, ey = _template_dft_matrices(g.fft_size, g.l_B, torch.complex64, f_bev.device)
-            native = native_matching.native_templates(rot, n_theta, ex, ey)
+            native = native_matching.native_templates(rot, n_theta, g.fft_size, _native_dft(g.fft_size, g.l_B))
             return TemplateSpectra(native.data, g, c, n_theta, native)
         rot = _rotate_stacked(f_bev.to(dtype), None if mask is None else mask.to(dtype), n_theta)[:, :, :c]
         if g.inner:
@@ -348,6 +347,11 @@ def use_native(kernel: str, g: MatchGeometry, n_theta: int, dtype: torch.dtype, 
         native_matching.library()
         return True
     return why is None and n_theta >= native_matching.AUTO_MIN_THETA and native_matching.enabled()
+
+
+@constant_cache
+def _native_dft(n: int, l_B: int) -> tuple[Tensor, Tensor]:
+    return native_matching.pack_dft(*_template_dft_matrices(n, l_B, torch.complex64, torch.device("cpu")))
 
 
 @constant_cache

@@ -20,9 +20,7 @@ import platform
 import shutil
 import subprocess
 import tempfile
-import threading
 import warnings
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -30,7 +28,7 @@ import torch
 from torch import Tensor
 
 SOURCE = Path(__file__).with_name("csrc") / "match_kernel.cpp"
-_FLAGS = ["-O3", "-march=native", "-ffp-contract=fast", "-fPIC", "-shared", "-std=c++17"]
+_FLAGS = ["-O3", "-march=native", "-ffp-contract=fast", "-fopenmp", "-fPIC", "-shared", "-std=c++17"]
 MAX_COLUMNS = 64   # n_theta (padded to 16) and n_t (padded to 16) the kernel is instantiated for
 PAIRS_PER_BLOCK = 8  # pairs of one query that share a template column in L2 (fastest measured at paper sizes)
 # Below 4 slices the rotations padded to a vector of 16 cost more than the fused loops save (measured at the
@@ -38,7 +36,7 @@ PAIRS_PER_BLOCK = 8  # pairs of one query that share a template column in L2 (fa
 AUTO_MIN_THETA = 4
 
 __all__ = ["NativeUnavailable", "enabled", "library", "supports", "half_mode", "NativeTemplates",
-           "native_templates", "pack_constants", "match_pairs"]
+           "native_templates", "pack_dft", "pack_constants", "match_pairs"]
 
 
 class NativeUnavailable(RuntimeError):
@@ -111,7 +109,10 @@ def _load() -> ctypes.CDLL | NativeUnavailable:
     except (NativeUnavailable, OSError) as exc:
         return exc if isinstance(exc, NativeUnavailable) else NativeUnavailable(str(exc))
     fn = lib.cbev_match_pairs
-    fn.argtypes = [_P, _I64, _P, _P, _I64, _I64, _P, _I64, _P, _P, _P, _P, _I, _I, _I, _I, _I, _I, _I]
+    fn.argtypes = [_P, _I64, _P, _P, _I64, _P, _I64, _P, _P, _P, _P, _I, _I, _I, _I, _I, _I, _I]
+    fn.restype = _I
+    fn = lib.cbev_template_spectra
+    fn.argtypes = [_P, _I64, _I, _I, _I, _I, _P, _P, _I, _I, _P]
     fn.restype = _I
     return lib
 
@@ -172,26 +173,29 @@ class NativeTemplates:
         return self.data.shape[0]
 
 
-def native_templates(rot: Tensor, n_theta: int, ex: Tensor, ey: Tensor) -> NativeTemplates:
+def native_templates(rot: Tensor, n_theta: int, n: int, dft: tuple[Tensor, Tensor]) -> NativeTemplates:
     """Spectra of rotated templates rot (Q, n_rot, c, l, l) zero-padded to n x n, for the kernel.
 
-    n_rot is n_theta, or n_theta / 2 in half mode; ex (n // 2 + 1, l) and ey (n, l) are the DFT matrices
-    exp(+2 pi i k x / n). Two real GEMMs whose outputs are already in the kernel's layout: along x with the
-    rows of Re ex and Im ex interleaved, then along y per column kx with the real matrix of ey.
+    n_rot is n_theta, or n_theta / 2 in half mode; dft = `pack_dft` of the DFT matrices.
     """
     q, n_rot, c, l, _ = rot.shape
-    n, nx, half = ey.shape[0], ex.shape[0], half_mode(n_theta)
-    mt = _pad(n_rot, 16)
-    t = rot.new_zeros(q, l, l, c, mt)  # (Q, x, y, c, m)
-    t[..., :n_rot] = rot.permute(0, 4, 3, 2, 1)
-    # Along x: H = sum_x exp(+2 pi i kx x / n) t as (Q, kx, [Re, Im], y, c m).
-    h = torch.matmul(torch.stack([ex.real, ex.imag], dim=1).reshape(2 * nx, l), t.reshape(q, l, -1))
-    # Along y: S = sum_y exp(+2 pi i ky y / n) H = conj(t^), planes [Re S; Im S] = [[Re ey, -Im ey],
-    # [Im ey, Re ey]] @ [Re H; Im H]; half mode wants t^ = conj(S): the imaginary plane changes sign.
-    s = -1.0 if half else 1.0
-    left = torch.cat([torch.cat([ey.real, -ey.imag], dim=1), s * torch.cat([ey.imag, ey.real], dim=1)])
-    spec = torch.matmul(left, h.reshape(q, nx, 2 * l, c * mt))  # (Q, kx, [Re, Im] ky, c m)
-    return NativeTemplates(spec.reshape(q, nx, 2, n, c, mt), half, mt)
+    nx, half, mt = n // 2 + 1, half_mode(n_theta), _pad(n_rot, 16)
+    ex, ey = dft
+    r = rot.detach().to(torch.float32).contiguous()
+    out = torch.empty(q, nx, 2, n, c, mt)
+    if library().cbev_template_spectra(r.data_ptr(), q, n_rot, c, l, n, ex.data_ptr(), ey.data_ptr(), mt,
+                                       int(half), out.data_ptr()):
+        raise ValueError(f"the template kernel does not support {n_rot} slices padded to {mt}")
+    return NativeTemplates(out, half, mt)
+
+
+def pack_dft(ex: Tensor, ey: Tensor) -> tuple[Tensor, Tensor]:
+    """The template kernel's DFT matrices from exp(+2 pi i k x / n), ex (n // 2 + 1, l) and ey (n, l)
+    (complex): planar (2, nx, l) and (2, n padded to 4, l), the padding zero."""
+    n, l = ey.shape
+    ey_pad = torch.zeros(2, _pad(n, 4), l)
+    ey_pad[0, :n], ey_pad[1, :n] = ey.real, ey.imag
+    return torch.stack([ex.real, ex.imag]).to(torch.float32).contiguous(), ey_pad
 
 
 def pack_constants(e: Tensor, g: Tensor, l_B: int) -> tuple[Tensor, Tensor, Tensor]:
@@ -210,53 +214,34 @@ def pack_constants(e: Tensor, g: Tensor, l_B: int) -> tuple[Tensor, Tensor, Tens
     return rows, cols, torch.view_as_real(w.to(torch.complex64)).contiguous()
 
 
-_pool_lock = threading.Lock()
-_pool: tuple[int, ThreadPoolExecutor] | None = None
-
-
-def _executor(threads: int) -> ThreadPoolExecutor:
-    global _pool
-    with _pool_lock:
-        if _pool is None or _pool[0] != threads:
-            if _pool is not None:
-                _pool[1].shutdown(wait=False)
-            _pool = (threads, ThreadPoolExecutor(threads, thread_name_prefix="cbev-match"))
-        return _pool[1]
-
-
 def match_pairs(aerial: Tensor, aerial_index: Tensor, query_index: Tensor, templates: NativeTemplates,
                 constants: tuple[Tensor, Tensor, Tensor], n_t: int, n_theta: int) -> Tensor:
     """Score volumes (J, n_theta, n_t, n_t) of pairs (query_index[j], aerial_index[j]).
 
     aerial: complex64 (A, n * nx, c) aerial spectra in (ky, kx) order; pairs of one query adjacent;
-    constants: `pack_constants` of the geometry.
-    Work is split over torch.get_num_threads() threads in contiguous ranges of pairs.
+    constants: `pack_constants` of the geometry. The kernel spreads the pairs over PyTorch's OpenMP threads.
     """
-    lib = library()
     a = torch.view_as_real(aerial.detach().contiguous())
     n, c = templates.data.shape[3], templates.data.shape[4]
     rows, cols, phase = constants
     t = templates.data.contiguous()
     ai = aerial_index.to(torch.int64).contiguous()
     qi = query_index.to(torch.int64).contiguous()
-    j = ai.numel()
-    out = torch.empty(j, n_theta, n_t, n_t)
-    if j == 0:
-        return out
-    threads = max(1, min(torch.get_num_threads(), j))
-    bounds = [round(i * j / threads) for i in range(threads + 1)]
-
+    out = torch.empty(ai.numel(), n_theta, n_t, n_t)
+    if ai.numel() and library().cbev_match_pairs(
+            a.data_ptr(), a[0].numel(), ai.data_ptr(), qi.data_ptr(), ai.numel(), t.data_ptr(), t[0].numel(),
+            phase.data_ptr(), rows.data_ptr(), cols.data_ptr(), out.data_ptr(), c, n, n_t, n_theta,
+            templates.columns, int(templates.half), PAIRS_PER_BLOCK):
+        raise ValueError(f"the matching kernel does not support n = {n}, n_t = {n_t}, n_theta = {n_theta}, "
+                         f"{templates.columns} template columns")
+    return out
     def work(j0: int, j1: int) -> int:
         return lib.cbev_match_pairs(a.data_ptr(), a[0].numel(), ai.data_ptr(), qi.data_ptr(), j0, j1,
                                     t.data_ptr(), t[0].numel(), phase.data_ptr(), rows.data_ptr(),
                                     cols.data_ptr(), out.data_ptr(), c, n, n_t, n_theta, templates.columns,
                                     int(templates.half), PAIRS_PER_BLOCK)
 
-    if threads == 1:
-        codes = [work(0, j)]
-    else:
-        codes = list(_executor(threads).map(work, bounds[:-1], bounds[1:]))
-    if any(codes):
+    if any(_split(work, j)):
         raise ValueError(f"the matching kernel does not support n = {n}, n_t = {n_t}, n_theta = {n_theta}, "
                          f"{templates.columns} template columns")
     return out

@@ -16,12 +16,18 @@
 // The contraction then only needs U = sum_c A Re t^ and Z = sum_c A i Im t^ of the first half:
 // P_m = U - Z and P_{m + n_theta/2} = w (U + Z), half the multiply-adds.
 //
-// Every pair is computed by one thread in a fixed order, so results do not depend on the thread count.
+// Threads: OpenMP. Loaded into a PyTorch process, the library binds to the libgomp already loaded (same
+// soname), so it shares PyTorch's thread pool, thread count (torch.set_num_threads) and wait policy instead of
+// competing with it. Every pair is computed by one thread in a fixed order, so results do not depend on the
+// thread count.
 #include <cstdint>
 #include <cstring>
 #include <vector>
 #ifdef __AVX512F__
 #include <immintrin.h>
+#endif
+#ifdef _OPENMP
+#include <omp.h>
 #endif
 
 namespace {
@@ -221,13 +227,111 @@ ColumnsFn columns_for(int qb) {
 
 }  // namespace
 
-// Score volumes of pairs j0 .. j1 - 1: pair j matches aerial row aerial_index[j] of the aerial spectra
-// `aerial` (rows of n x nx x c complex, ky-major) with the templates of query query_index[j] (pairs of one
-// query must be adjacent to share work). Templates: (Q, nx, 2, n, c, mt) planar; phase (nx, n, 2), only in
-// half mode; inv_rows (2, rp, n); inv_cols (2, nx, qp); out (J, n_theta, n_t, n_t).
-// Returns 0, or 1 when the sizes are outside what the kernel was built for (the caller checks first).
+namespace {
+
+// Along x for one column kx: h[plane][y][cm] = sum_x e[plane][x] t[y][x][cm], V vectors of cm at a time.
+template <int V>
+void template_along_x(const float* t, const float* er, const float* ei, int l, int64_t cm, int64_t cm0,
+                      float* h) {
+    const int64_t plane = (int64_t)l * cm;
+    for (int y = 0; y < l; ++y) {
+        v16 hr[V] = {}, hi[V] = {};
+        for (int x = 0; x < l; ++x) {
+            const v16 a = splat(er[x]), b = splat(ei[x]);
+            const float* row = t + ((int64_t)y * l + x) * cm + cm0;
+            for (int j = 0; j < V; ++j) {
+                const v16 v = load(row + 16 * j);
+                hr[j] += a * v;
+                hi[j] += b * v;
+            }
+        }
+        for (int j = 0; j < V; ++j) {
+            store(h + (int64_t)y * cm + cm0 + 16 * j, hr[j]);
+            store(h + plane + (int64_t)y * cm + cm0 + 16 * j, hi[j]);
+        }
+    }
+}
+
+// Along y: o[plane][ky][cm] = (Re, sign Im) of sum_y e[ky][y] h[y][cm] (complex), four rows ky at a time.
+template <int V>
+void template_along_y(const float* h, const float* er, const float* ei, int l, int n, int64_t cm, int64_t cm0,
+                      float sign, float* o) {
+    const int64_t plane = (int64_t)l * cm;
+    for (int ky0 = 0; ky0 < n; ky0 += 4) {
+        v16 sr[4][V] = {}, si[4][V] = {};
+        for (int y = 0; y < l; ++y) {
+            v16 hr[V], hi[V];
+            for (int j = 0; j < V; ++j) {
+                hr[j] = load(h + (int64_t)y * cm + cm0 + 16 * j);
+                hi[j] = load(h + plane + (int64_t)y * cm + cm0 + 16 * j);
+            }
+            for (int k = 0; k < 4; ++k) {  // e's rows are zero-padded to a multiple of 4
+                const v16 a = splat(er[(ky0 + k) * l + y]), b = splat(ei[(ky0 + k) * l + y]);
+                for (int j = 0; j < V; ++j) {
+                    sr[k][j] += a * hr[j];
+                    sr[k][j] -= b * hi[j];
+                    si[k][j] += a * hi[j];
+                    si[k][j] += b * hr[j];
+                }
+            }
+        }
+        for (int k = 0; k < 4 && ky0 + k < n; ++k)
+            for (int j = 0; j < V; ++j) {
+                store(o + (int64_t)(ky0 + k) * cm + cm0 + 16 * j, sr[k][j]);
+                store(o + ((int64_t)n + ky0 + k) * cm + cm0 + 16 * j, sign * si[k][j]);
+            }
+    }
+}
+
+}  // namespace
+
+// Template spectra for the kernel: rot (Q, n_rot, c, l, l) rotated masked templates; ex (2, nx, l) and
+// ey (2, n padded to 4, l) the real and imaginary parts of exp(+2 pi i k x / n); out (Q, nx, 2, n, c, mt) =
+// planes (Re S, sign Im S) of S = sum_{y,x} exp(+2 pi i (ky y + kx x) / n) t = conj(t^), sign = -1 in half
+// mode (the planes of t^). Slices n_rot .. mt - 1 are zero. Columns kx are spread over the OpenMP threads.
+extern "C" int cbev_template_spectra(const float* rot, int64_t q_count, int n_rot, int c, int l, int n,
+                                     const float* ex, const float* ey, int mt, int half, float* out) {
+    if (mt % 16 || n_rot > mt) return 1;
+    const int nx = n / 2 + 1, n_pad = (n + 3) / 4 * 4;
+    const int64_t cm = (int64_t)c * mt;
+    const float sign = half ? -1.0f : 1.0f;
+    static thread_local std::vector<float> t_buf, h_buf;
+    t_buf.resize((size_t)l * l * cm);  // (y, x, c, m) of one query, slices innermost: shared by the threads
+    float* t = t_buf.data();
+#pragma omp parallel
+    {
+        h_buf.resize((size_t)2 * l * cm);  // (plane, y, c, m) of one column kx: each thread its own
+        float* h = h_buf.data();
+        for (int64_t q = 0; q < q_count; ++q) {
+            const float* r = rot + q * n_rot * c * l * l;
+#pragma omp for schedule(static)
+            for (int y = 0; y < l; ++y)
+                for (int x = 0; x < l; ++x)
+                    for (int ci = 0; ci < c; ++ci) {
+                        float* d = t + (((int64_t)y * l + x) * c + ci) * mt;
+                        for (int m = 0; m < mt; ++m) d[m] = m < n_rot ? r[(((int64_t)m * c + ci) * l + y) * l + x] : 0.0f;
+                    }
+#pragma omp for schedule(static)
+            for (int kx = 0; kx < nx; ++kx) {
+                float* o = out + (q * nx + kx) * 2 * n * cm;
+                int64_t cm0 = 0;
+                for (; cm0 + 64 <= cm; cm0 += 64) template_along_x<4>(t, ex + kx * l, ex + (nx + kx) * l, l, cm, cm0, h);
+                for (; cm0 < cm; cm0 += 16) template_along_x<1>(t, ex + kx * l, ex + (nx + kx) * l, l, cm, cm0, h);
+                for (cm0 = 0; cm0 + 32 <= cm; cm0 += 32) template_along_y<2>(h, ey, ey + n_pad * l, l, n, cm, cm0, sign, o);
+                for (; cm0 < cm; cm0 += 16) template_along_y<1>(h, ey, ey + n_pad * l, l, n, cm, cm0, sign, o);
+            }
+        }
+    }
+    return 0;
+}
+
+// Score volumes of j_count pairs: pair j matches aerial row aerial_index[j] of the aerial spectra `aerial`
+// (rows of n x nx x c complex, ky-major) with the templates of query query_index[j] (pairs of one query must
+// be adjacent to share work). Templates: (Q, nx, 2, n, c, mt) planar; phase (nx, n, 2), only in half mode;
+// inv_rows (2, rp, n); inv_cols (2, nx, qp); out (J, n_theta, n_t, n_t). Each OpenMP thread takes one
+// contiguous range of pairs. Returns 0, or 1 when the sizes are outside what the kernel was built for.
 extern "C" int cbev_match_pairs(const float* aerial, int64_t aerial_stride, const int64_t* aerial_index,
-                                const int64_t* query_index, int64_t j0, int64_t j1, const float* templates,
+                                const int64_t* query_index, int64_t j_count, const float* templates,
                                 int64_t template_stride, const float* phase, const float* inv_rows,
                                 const float* inv_cols, float* out, int c, int n, int nt, int nth, int mt,
                                 int half, int block) {
@@ -243,31 +347,39 @@ extern "C" int cbev_match_pairs(const float* aerial, int64_t aerial_stride, cons
     const float* gi = inv_cols + (int64_t)nx * s.qp;
     const int64_t p_size = (int64_t)n * 2 * s.mp, r_size = (int64_t)nx * s.rp * 2 * s.mp;
     const int64_t out_size = (int64_t)nth * nt * nt;
-    thread_local std::vector<float> p_buf, r_buf;  // reused across calls: no fresh pages per call
-    if ((int64_t)p_buf.size() < 4 * p_size) p_buf.resize(4 * p_size);
-    if ((int64_t)r_buf.size() < block * r_size) r_buf.resize(block * r_size);
-
-    for (int64_t b0 = j0; b0 < j1;) {
-        int64_t b1 = b0 + 1;  // a block: up to `block` adjacent pairs of one query
-        while (b1 < j1 && b1 - b0 < block && query_index[b1] == query_index[b0]) ++b1;
-        const float* t_query = templates + query_index[b0] * template_stride;
-        for (int kx = 0; kx < nx; ++kx) {
-            const float* t_col = t_query + (int64_t)kx * 2 * n * c * mt;
-            const float* phase_col = half ? phase + (int64_t)kx * n * 2 : nullptr;
-            for (int64_t g0 = b0; g0 < b1; g0 += 4) {
-                const int kb = b1 - g0 < 4 ? (int)(b1 - g0) : 4;
-                const float* a[4];
-                for (int k = 0; k < kb; ++k) a[k] = aerial + aerial_index[g0 + k] * aerial_stride;
-                ContractFn fn = half ? contract_for<true>(kb, mt / 16) : contract_for<false>(kb, mt / 16);
-                if (!fn) return 1;
-                fn(a, t_col, phase_col, kx, s, p_buf.data());
-                for (int k = 0; k < kb; ++k)
-                    rows_fn(p_buf.data() + k * p_size, er, ei, s,
-                            r_buf.data() + (g0 - b0 + k) * r_size + (int64_t)kx * 2 * s.mp);
+    static thread_local std::vector<float> p_buf, r_buf;  // reused across calls: no fresh pages per call
+#pragma omp parallel
+    {
+        int thread = 0, threads = 1;
+#ifdef _OPENMP
+        thread = omp_get_thread_num();
+        threads = omp_get_num_threads();
+#endif
+        const int64_t j0 = j_count * thread / threads, j1 = j_count * (thread + 1) / threads;
+        if ((int64_t)p_buf.size() < 4 * p_size) p_buf.resize(4 * p_size);
+        if ((int64_t)r_buf.size() < block * r_size) r_buf.resize(block * r_size);
+        for (int64_t b0 = j0; b0 < j1;) {
+            int64_t b1 = b0 + 1;  // a block: up to `block` adjacent pairs of one query
+            while (b1 < j1 && b1 - b0 < block && query_index[b1] == query_index[b0]) ++b1;
+            const float* t_query = templates + query_index[b0] * template_stride;
+            for (int kx = 0; kx < nx; ++kx) {
+                const float* t_col = t_query + (int64_t)kx * 2 * n * c * mt;
+                const float* phase_col = half ? phase + (int64_t)kx * n * 2 : nullptr;
+                for (int64_t g0 = b0; g0 < b1; g0 += 4) {
+                    const int kb = b1 - g0 < 4 ? (int)(b1 - g0) : 4;
+                    const float* a[4];
+                    for (int k = 0; k < kb; ++k) a[k] = aerial + aerial_index[g0 + k] * aerial_stride;
+                    ContractFn fn = half ? contract_for<true>(kb, mt / 16) : contract_for<false>(kb, mt / 16);
+                    fn(a, t_col, phase_col, kx, s, p_buf.data());
+                    for (int k = 0; k < kb; ++k)
+                        rows_fn(p_buf.data() + k * p_size, er, ei, s,
+                                r_buf.data() + (g0 - b0 + k) * r_size + (int64_t)kx * 2 * s.mp);
+                }
             }
+            for (int64_t j = b0; j < b1; ++j)
+                columns_fn(r_buf.data() + (j - b0) * r_size, gr, gi, s, out + j * out_size);
+            b0 = b1;
         }
-        for (int64_t j = b0; j < b1; ++j) columns_fn(r_buf.data() + (j - b0) * r_size, gr, gi, s, out + j * out_size);
-        b0 = b1;
     }
     return 0;
 }
