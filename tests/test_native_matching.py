@@ -74,12 +74,16 @@ def test_auto_uses_the_kernel_only_without_gradients():
         template_spectrum(f_bev, mask, 8, 16, 6, kernel="fast")
 
 
-def test_native_templates_need_cpu_float32_spectra():
+def test_native_templates_need_cpu_float32_spectra_and_valid_indices():
     f_aerial, f_bev, mask = _maps(3, 1, 2, 2, 12, 5)
     tmpl = template_spectrum(f_bev, mask, 4, 12, 4, kernel="native")
-    spectra = aerial_spectrum(f_aerial.double(), 5, 4)
     with pytest.raises(ValueError, match="complex64 aerial spectra on the CPU"):
-        correlate_pairwise(spectra, tmpl)
+        correlate_pairwise(aerial_spectrum(f_aerial.double(), 5, 4), tmpl)
+    # The kernel reads through the indices unchecked: out-of-range ones stop before it, as in the PyTorch path.
+    spectra = aerial_spectrum(f_aerial, 5, 4)
+    for bad in ([[0, 2]], [[-1, 0]]):
+        with pytest.raises(IndexError, match="aerial_index reaches"):
+            correlate_candidates(spectra, tmpl, index=torch.tensor(bad))
 
 
 def test_cbev_native_0_turns_the_kernel_off(monkeypatch):

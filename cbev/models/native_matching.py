@@ -227,21 +227,20 @@ def match_pairs(aerial: Tensor, aerial_index: Tensor, query_index: Tensor, templ
     t = templates.data.contiguous()
     ai = aerial_index.to(torch.int64).contiguous()
     qi = query_index.to(torch.int64).contiguous()
+    if a.dim() != 4 or a.shape[1:] != (n * (n // 2 + 1), c, 2):
+        raise ValueError(f"aerial spectra must be (A, {n * (n // 2 + 1)}, {c}) for these templates, "
+                         f"got {tuple(aerial.shape)}")
+    if ai.shape != qi.shape or ai.dim() != 1:
+        raise ValueError(f"aerial_index {tuple(ai.shape)} and query_index {tuple(qi.shape)} must be equal 1-D")
+    # The kernel reads through these indices unchecked: out-of-range ones must stop here.
+    for name, index, size in (("aerial_index", ai, a.shape[0]), ("query_index", qi, t.shape[0])):
+        if index.numel() and (int(index.min()) < 0 or int(index.max()) >= size):
+            raise IndexError(f"{name} reaches {int(index.min())} .. {int(index.max())}, outside 0 .. {size - 1}")
     out = torch.empty(ai.numel(), n_theta, n_t, n_t)
     if ai.numel() and library().cbev_match_pairs(
             a.data_ptr(), a[0].numel(), ai.data_ptr(), qi.data_ptr(), ai.numel(), t.data_ptr(), t[0].numel(),
             phase.data_ptr(), rows.data_ptr(), cols.data_ptr(), out.data_ptr(), c, n, n_t, n_theta,
             templates.columns, int(templates.half), PAIRS_PER_BLOCK):
-        raise ValueError(f"the matching kernel does not support n = {n}, n_t = {n_t}, n_theta = {n_theta}, "
-                         f"{templates.columns} template columns")
-    return out
-    def work(j0: int, j1: int) -> int:
-        return lib.cbev_match_pairs(a.data_ptr(), a[0].numel(), ai.data_ptr(), qi.data_ptr(), j0, j1,
-                                    t.data_ptr(), t[0].numel(), phase.data_ptr(), rows.data_ptr(),
-                                    cols.data_ptr(), out.data_ptr(), c, n, n_t, n_theta, templates.columns,
-                                    int(templates.half), PAIRS_PER_BLOCK)
-
-    if any(_split(work, j)):
         raise ValueError(f"the matching kernel does not support n = {n}, n_t = {n_t}, n_theta = {n_theta}, "
                          f"{templates.columns} template columns")
     return out

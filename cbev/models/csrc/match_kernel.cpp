@@ -5,7 +5,8 @@
 // P[ky, m] = sum_c A[ky, kx, c] T[kx, ky, c, m] of every rotation m, the partial inverse DFT along the
 // rows R[r, m] = sum_ky E[r, ky] P[ky, m] (r < n_t), and at the end the columns
 // out[m, r, q] = Re sum_kx R[kx, r, m] G[kx, q]. The work of one pair stays in the core's caches, which
-// is what the chain of batched GEMMs of the PyTorch path cannot do at these sizes.
+// is what the chain of batched GEMMs of the PyTorch path cannot do at these sizes. A second entry point,
+// cbev_template_spectra, transforms each query's rotated templates straight into T's layout.
 //
 // Loop order: a block of pairs of one query shares each template column kx while it is in L2; four pairs
 // at a time share the template's register loads. Vectors of 16 floats run over rotations (contraction,
