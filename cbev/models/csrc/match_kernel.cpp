@@ -185,46 +185,15 @@ typedef void (*ContractFn)(const float* const*, const float*, const float*, int,
 typedef void (*RowsFn)(const float*, const float*, const float*, const Sizes&, float*);
 typedef void (*ColumnsFn)(const float*, const float*, const float*, const Sizes&, float*);
 
+// Instantiations by vector count (1 .. 4, i.e. up to 64 columns) and, for the contraction, pairs at once.
 template <bool Half, int MB>
-ContractFn contract_for(int kb) {
-    switch (kb) {
-        case 1: return contract<1, MB, Half>;
-        case 2: return contract<2, MB, Half>;
-        case 3: return contract<3, MB, Half>;
-        default: return contract<4, MB, Half>;
-    }
-}
-
+constexpr ContractFn kContractByPairs[4] = {contract<1, MB, Half>, contract<2, MB, Half>, contract<3, MB, Half>,
+                                            contract<4, MB, Half>};
 template <bool Half>
-ContractFn contract_for(int kb, int mb) {
-    switch (mb) {
-        case 1: return contract_for<Half, 1>(kb);
-        case 2: return contract_for<Half, 2>(kb);
-        case 3: return contract_for<Half, 3>(kb);
-        case 4: return contract_for<Half, 4>(kb);
-        default: return nullptr;
-    }
-}
-
-RowsFn rows_for(int mb) {
-    switch (mb) {
-        case 1: return rows<1>;
-        case 2: return rows<2>;
-        case 3: return rows<3>;
-        case 4: return rows<4>;
-        default: return nullptr;
-    }
-}
-
-ColumnsFn columns_for(int qb) {
-    switch (qb) {
-        case 1: return columns<1>;
-        case 2: return columns<2>;
-        case 3: return columns<3>;
-        case 4: return columns<4>;
-        default: return nullptr;
-    }
-}
+constexpr const ContractFn* kContract[4] = {kContractByPairs<Half, 1>, kContractByPairs<Half, 2>,
+                                            kContractByPairs<Half, 3>, kContractByPairs<Half, 4>};
+constexpr RowsFn kRows[4] = {rows<1>, rows<2>, rows<3>, rows<4>};
+constexpr ColumnsFn kColumns[4] = {columns<1>, columns<2>, columns<3>, columns<4>};
 
 }  // namespace
 
@@ -339,9 +308,10 @@ extern "C" int cbev_match_pairs(const float* aerial, int64_t aerial_stride, cons
     const int nx = n / 2 + 1;
     Sizes s{c, n, nx, nt, nth, mt, half ? 2 * mt : mt, (nt + 3) / 4 * 4, (nt + 15) / 16 * 16,
             aerial_stride, (int64_t)nx * c * 2};
-    if (mt % 16 || s.mp > 64 || s.qp > 64 || block < 1 || (half && 2 * mt != nth) || (!half && mt < nth)) return 1;
-    RowsFn rows_fn = rows_for(s.mp / 16);
-    ColumnsFn columns_fn = columns_for(s.qp / 16);
+    if (mt < 16 || mt % 16 || nt < 1 || nth < 1 || s.mp > 64 || s.qp > 64 || block < 1 || (half && 2 * mt != nth) || (!half && mt < nth)) return 1;
+    const RowsFn rows_fn = kRows[s.mp / 16 - 1];  // sizes checked above: 1 .. 4 vectors
+    const ColumnsFn columns_fn = kColumns[s.qp / 16 - 1];
+    const ContractFn* contract_fn = half ? kContract<true>[mt / 16 - 1] : kContract<false>[mt / 16 - 1];
     const float* er = inv_rows;
     const float* ei = inv_rows + (int64_t)s.rp * n;
     const float* gr = inv_cols;
@@ -370,8 +340,7 @@ extern "C" int cbev_match_pairs(const float* aerial, int64_t aerial_stride, cons
                     const int kb = b1 - g0 < 4 ? (int)(b1 - g0) : 4;
                     const float* a[4];
                     for (int k = 0; k < kb; ++k) a[k] = aerial + aerial_index[g0 + k] * aerial_stride;
-                    ContractFn fn = half ? contract_for<true>(kb, mt / 16) : contract_for<false>(kb, mt / 16);
-                    fn(a, t_col, phase_col, kx, s, p_buf.data());
+                    contract_fn[kb - 1](a, t_col, phase_col, kx, s, p_buf.data());
                     for (int k = 0; k < kb; ++k)
                         rows_fn(p_buf.data() + k * p_size, er, ei, s,
                                 r_buf.data() + (g0 - b0 + k) * r_size + (int64_t)kx * 2 * s.mp);
