@@ -261,7 +261,7 @@ void template_along_y(const float* h, const float* er, const float* ei, int l, i
 // mode (the planes of t^). Slices n_rot .. mt - 1 are zero. Columns kx are spread over the OpenMP threads.
 extern "C" int cbev_template_spectra(const float* rot, int64_t q_count, int n_rot, int c, int l, int n,
                                      const float* ex, const float* ey, int mt, int half, float* out) {
-    if (mt % 16 || n_rot > mt) return 1;
+    if (mt < 16 || mt % 16 || n_rot < 1 || n_rot > mt) return 1;
     const int nx = n / 2 + 1, n_pad = (n + 3) / 4 * 4;
     const int64_t cm = (int64_t)c * mt;
     const float sign = half ? -1.0f : 1.0f;
@@ -308,7 +308,9 @@ extern "C" int cbev_match_pairs(const float* aerial, int64_t aerial_stride, cons
     const int nx = n / 2 + 1;
     Sizes s{c, n, nx, nt, nth, mt, half ? 2 * mt : mt, (nt + 3) / 4 * 4, (nt + 15) / 16 * 16,
             aerial_stride, (int64_t)nx * c * 2};
-    if (mt < 16 || mt % 16 || nt < 1 || nth < 1 || s.mp > 64 || s.qp > 64 || block < 1 || (half && 2 * mt != nth) || (!half && mt < nth)) return 1;
+    if (mt < 16 || mt % 16 || nt < 1 || nth < 1 || s.mp > 64 || s.qp > 64 || block < 1 ||
+        (half && 2 * mt != nth) || (!half && mt < nth))
+        return 1;
     const RowsFn rows_fn = kRows[s.mp / 16 - 1];  // sizes checked above: 1 .. 4 vectors
     const ColumnsFn columns_fn = kColumns[s.qp / 16 - 1];
     const ContractFn* contract_fn = half ? kContract<true>[mt / 16 - 1] : kContract<false>[mt / 16 - 1];
