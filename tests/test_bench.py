@@ -11,6 +11,7 @@ import pytest
 from cbev.bench import runtime
 from cbev.config import REPO_ROOT
 from cbev.errors import DataError
+from cbev.models import native_matching
 from cbev.models.matching import match_geometry
 
 
@@ -168,9 +169,12 @@ def test_quick_run_writes_results(quick_run):
     matching = pd.read_csv(tmp / "bench" / "matching.csv")
     assert set(matching.method) == {"fft", "fft_torch", "direct", "fft_template", "aerial_spectrum", "floor"}
     assert len(matching) == 6 * 4  # 4 cases (VIGOR, CVUSA x n_theta 1, 32)
-    # The fused kernel runs where evaluation would use it: VIGOR sizes with n_theta = 32 on the CPU.
+    # The fused kernel runs where evaluation would use it (VIGOR sizes with n_theta = 32 on the CPU, where it
+    # can be built); n_theta = 1 keeps the PyTorch path.
     notes = frame.set_index("name").notes
-    assert "fused native kernel" in notes["vigor n_theta=32 fft"] and "PyTorch path" in notes["vigor n_theta=1 fft"]
+    built = native_matching.compiler() is not None
+    assert ("fused native kernel" in notes["vigor n_theta=32 fft"]) == built
+    assert "PyTorch path" in notes["vigor n_theta=1 fft"]
     machine = pd.read_csv(tmp / "bench" / "machine.csv", keep_default_na=False).set_index("key").value
     assert machine["device"] == "cpu" and machine["setting_quick"] == "True"
 

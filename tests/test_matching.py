@@ -7,6 +7,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
+from cbev.models import native_matching
 from cbev.models.matching import (aerial_spectrum, correlate_candidates, correlate_pairwise, match_geometry,
                                   rotate_templates, score_volume, score_volume_candidates,
                                   score_volume_pairwise, template_spectrum)
@@ -101,7 +102,10 @@ def test_rotation_equals_polar_bilinear_reference(l):
             torch.testing.assert_close(t[0, i, ch], torch.from_numpy(ref), rtol=0, atol=1e-9)
 
 
-KERNELS = ["native", "torch"]  # the fused CPU kernel and the batched-GEMM path (n_t == 1: inner products)
+# The fused CPU kernel (built where a C++ compiler exists; CI has one) and the batched-GEMM path; n_t == 1
+# is an inner product either way.
+KERNELS = [pytest.param("native", marks=pytest.mark.skipif(
+    native_matching.compiler() is None, reason="no C++ compiler to build the fused kernel")), "torch"]
 
 
 def _kernel(kernel: str, n_t: int) -> str:

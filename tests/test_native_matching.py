@@ -11,12 +11,18 @@ from cbev.models.matching import (aerial_spectrum, correlate_candidates, correla
                                   score_volume_pairwise, template_spectrum)
 
 
+# Tests of the kernel itself need a compiler to build it (CI has one); without one, matching falls back to the
+# PyTorch path, which the fallback tests below check.
+needs_compiler = pytest.mark.skipif(native_matching.compiler() is None, reason="no C++ compiler to build the kernel")
+
+
 def _maps(seed: int, q: int, a: int, c: int, l_A: int, l_B: int):
     g = torch.Generator().manual_seed(seed)
     return (torch.randn(a, c, l_A, l_A, generator=g), torch.randn(q, c, l_B, l_B, generator=g),
             (torch.rand(q, 1, l_B, l_B, generator=g) > 0.3).float())
 
 
+@needs_compiler
 @pytest.mark.parametrize("l_A,l_B,n_t,n_theta,c", [
     (48, 19, 28, 32, 8),   # the paper's VIGOR geometry (fewer channels): 180-degree pairs
     (20, 8, 9, 32, 3),     # pairs with an even template and odd n_t
@@ -36,6 +42,7 @@ def test_native_equals_torch_path(l_A, l_B, n_t, n_theta, c):
         torch.testing.assert_close(out, ref, rtol=0, atol=2e-6 * ref.abs().max().item())
 
 
+@needs_compiler
 def test_results_do_not_depend_on_the_thread_count():
     f_aerial, f_bev, mask = _maps(1, 2, 9, 4, 30, 11)
     threads = torch.get_num_threads()
@@ -49,6 +56,7 @@ def test_results_do_not_depend_on_the_thread_count():
     assert all(torch.equal(o, out[0]) for o in out[1:])
 
 
+@needs_compiler
 def test_auto_uses_the_kernel_only_without_gradients():
     f_aerial, f_bev, mask = _maps(2, 2, 2, 3, 16, 5)
     with torch.no_grad():
@@ -74,6 +82,7 @@ def test_auto_uses_the_kernel_only_without_gradients():
         template_spectrum(f_bev, mask, 8, 16, 6, kernel="fast")
 
 
+@needs_compiler
 def test_native_templates_need_cpu_float32_spectra_and_valid_indices():
     f_aerial, f_bev, mask = _maps(3, 1, 2, 2, 12, 5)
     tmpl = template_spectrum(f_bev, mask, 4, 12, 4, kernel="native")
@@ -106,6 +115,7 @@ def fresh_build(monkeypatch, tmp_path):
     native_matching._warn_once.cache_clear()
 
 
+@needs_compiler
 def test_build_is_cached_and_leaves_no_temporaries(fresh_build):
     lib = native_matching.build()
     assert lib.parent == fresh_build / "native" and lib.stat().st_size > 0

@@ -35,7 +35,7 @@ PAIRS_PER_BLOCK = 8  # pairs of one query that share a template column in L2 (fa
 # paper's and the synthetic sizes): matching with kernel "auto" then keeps to the PyTorch path.
 AUTO_MIN_THETA = 4
 
-__all__ = ["NativeUnavailable", "enabled", "library", "supports", "half_mode", "NativeTemplates",
+__all__ = ["NativeUnavailable", "compiler", "build", "enabled", "library", "supports", "half_mode", "NativeTemplates",
            "native_templates", "pack_dft", "pack_constants", "match_pairs"]
 
 
@@ -55,7 +55,8 @@ def cache_dir() -> Path:
     return Path(root) / "native"
 
 
-def _compiler() -> str | None:
+def compiler() -> str | None:
+    """The C++ compiler the kernel is built with: $CXX, else the first of g++, c++, clang++ on the PATH."""
     for name in (os.environ.get("CXX"), "g++", "c++", "clang++"):
         if name and shutil.which(name):
             return shutil.which(name)
@@ -75,7 +76,7 @@ def _cpu_key() -> str:
 
 def build(out_dir: Path | None = None) -> Path:
     """Compile the kernel (if not cached) and return the shared library's path; raises NativeUnavailable."""
-    cxx = _compiler()
+    cxx = compiler()
     if cxx is None:
         raise NativeUnavailable("no C++ compiler found (set CXX)")
     key = hashlib.sha256("\0".join([SOURCE.read_text(), cxx, *_FLAGS, _cpu_key()]).encode()).hexdigest()[:16]
