@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 from typing import Callable
@@ -25,6 +26,17 @@ def command(name: str):
     return register
 
 
+def threads_per_process(threads: int, environ: dict | None = None) -> int:
+    """A command's CPU threads, shared among the processes torchrun starts on this machine (its
+    LOCAL_WORLD_SIZE), so that N processes together use `threads`, not N times as many."""
+    environ = os.environ if environ is None else environ
+    try:
+        local = int(environ.get("LOCAL_WORLD_SIZE", "1"))
+    except ValueError:
+        local = 1
+    return max(1, threads // max(1, local))
+
+
 def _prepare_torch(threads: int | None) -> None:
     """Thread count and allocator settings of the commands that run models."""
     from cbev.malloc import keep_freed_memory
@@ -33,7 +45,7 @@ def _prepare_torch(threads: int | None) -> None:
     if threads:
         import torch
 
-        torch.set_num_threads(threads)
+        torch.set_num_threads(threads_per_process(threads))
 
 
 @command("check-config")

@@ -59,3 +59,13 @@ def test_a_batch_that_does_not_split_over_the_processes_is_an_error(training_wor
     assert proc.returncode != 0
     assert "train.stage1.batch_size" in proc.stderr and "2 processes" in proc.stderr
     assert not (tmp_path / "odd" / "model.pt").exists()
+
+
+def test_processes_share_the_commands_threads():
+    # Under torchrun, the rule's threads are split among the processes on the machine, never multiplied.
+    from cbev.cli import threads_per_process
+    assert threads_per_process(4, {}) == 4
+    assert threads_per_process(4, {"LOCAL_WORLD_SIZE": "2"}) == 2
+    assert threads_per_process(3, {"LOCAL_WORLD_SIZE": "2"}) == 1
+    assert threads_per_process(1, {"LOCAL_WORLD_SIZE": "4"}) == 1
+    assert threads_per_process(8, {"LOCAL_WORLD_SIZE": "bad"}) == 8
