@@ -1,6 +1,8 @@
 """The fused CPU matching kernel: the PyTorch path as its reference, when it is used, how it is built."""
 from __future__ import annotations
 
+import math
+import shutil
 import warnings
 
 import pytest
@@ -28,6 +30,10 @@ def _maps(seed: int, q: int, a: int, c: int, l_A: int, l_B: int):
     (20, 8, 9, 32, 3),     # pairs with an even template and odd n_t
     (24, 9, 8, 16, 5),     # the synthetic default's geometry, all slices contracted
     (40, 6, 33, 3, 2),     # three output vectors per row, odd n_theta
+    (30, 7, 12, 20, 3),    # two vectors of slices, all contracted
+    (26, 6, 10, 48, 2),    # three vectors of slices (48 is not a multiple of 32: no pairing)
+    (70, 5, 64, 64, 2),    # the largest sizes: four vectors of output columns and of paired slices
+    (60, 4, 52, 7, 2),     # four output vectors, the last one partial
 ])
 def test_native_equals_torch_path(l_A, l_B, n_t, n_theta, c):
     f_aerial, f_bev, mask = _maps(0, 3, 7, c, l_A, l_B)
@@ -43,17 +49,55 @@ def test_native_equals_torch_path(l_A, l_B, n_t, n_theta, c):
 
 
 @needs_compiler
-def test_results_do_not_depend_on_the_thread_count():
+@pytest.mark.parametrize("n_theta", [32, 12])  # paired and unpaired slices
+def test_results_do_not_depend_on_the_thread_count(n_theta):
     f_aerial, f_bev, mask = _maps(1, 2, 9, 4, 30, 11)
     threads = torch.get_num_threads()
     try:
         out = []
         for n in (1, 2, 3):
             torch.set_num_threads(n)
-            out.append(score_volume_pairwise(f_aerial, f_bev, mask, 32, 12, kernel="native"))
+            out.append(score_volume_pairwise(f_aerial, f_bev, mask, n_theta, 12, kernel="native"))
     finally:
         torch.set_num_threads(threads)
     assert all(torch.equal(o, out[0]) for o in out[1:])
+
+
+@needs_compiler
+def test_default_dtype_does_not_reach_the_kernel():
+    # The kernel reads float32: constants and outputs are float32 whatever the default dtype.
+    f_aerial, f_bev, mask = _maps(6, 2, 3, 3, 20, 7)
+    ref = score_volume_pairwise(f_aerial, f_bev, mask, 8, 9, kernel="torch")
+    default = torch.get_default_dtype()
+    matching._native_constants.cache_clear()
+    matching._native_dft.cache_clear()
+    try:
+        torch.set_default_dtype(torch.float64)
+        out = score_volume_pairwise(f_aerial, f_bev, mask, 8, 9, kernel="native")
+    finally:
+        torch.set_default_dtype(default)
+        matching._native_constants.cache_clear()
+        matching._native_dft.cache_clear()
+    assert out.dtype == torch.float32
+    torch.testing.assert_close(out, ref, rtol=0, atol=2e-6 * ref.abs().max().item())
+
+
+@needs_compiler
+@pytest.mark.filterwarnings("ignore:`torch.jit.script` is deprecated:FutureWarning")  # inside torch's dual_level
+def test_forward_mode_gradients_keep_the_pytorch_path():
+    from torch.autograd import forward_ad
+    f_aerial, f_bev, mask = _maps(7, 1, 2, 2, 16, 5)
+    g = matching.match_geometry(16, 5, 6)
+    with torch.no_grad(), forward_ad.dual_level():
+        # (grid_sample, which rotates the templates, has no forward-mode derivative in PyTorch: only the
+        # decision is checked on the template side.)
+        dual = forward_ad.make_dual(f_bev, torch.ones_like(f_bev))
+        assert not matching.use_native("auto", g, 8, torch.float32, torch.device("cpu"), dual, mask)
+        assert matching.use_native("auto", g, 8, torch.float32, torch.device("cpu"), f_bev, mask)
+        a = forward_ad.make_dual(f_aerial[:1], torch.ones_like(f_aerial[:1]))
+        vol = score_volume(a, f_bev[:1], mask[:1], 8, 6)
+        tangent = forward_ad.unpack_dual(vol).tangent
+        assert tangent is not None and tangent.abs().sum() > 0
 
 
 @needs_compiler
@@ -124,6 +168,24 @@ def test_build_is_cached_and_leaves_no_temporaries(fresh_build):
     assert [p.name for p in lib.parent.iterdir()] == [lib.name]
 
 
+@needs_compiler
+def test_a_cached_library_that_does_not_load_is_rebuilt(fresh_build):
+    lib = native_matching.build()
+    lib.write_bytes(b"not a shared library")
+    native_matching._load.cache_clear()
+    assert native_matching.library() is not None
+    assert lib.read_bytes()[:4] == b"\x7fELF"
+
+
+def test_cxx_may_hold_a_command(monkeypatch):
+    monkeypatch.setenv("CXX", "true --some-flag")
+    assert native_matching.compiler() == [shutil.which("true"), "--some-flag"]
+    monkeypatch.setenv("CXX", "no-such-compiler-here")
+    assert native_matching.compiler() is None
+    with pytest.raises(native_matching.NativeUnavailable, match="CXX = 'no-such-compiler-here' is not a program"):
+        native_matching.build()
+
+
 def test_a_failing_compiler_falls_back_with_one_warning(fresh_build, monkeypatch):
     _, f_bev, mask = _maps(5, 1, 1, 2, 12, 5)
     monkeypatch.setenv("CXX", "false")  # a compiler that always fails
@@ -146,6 +208,11 @@ def test_native_constants_follow_the_inverse_matrices():
     rows, cols, phase = matching._native_constants(46, 19, 28)
     e, g = matching._inverse_matrices(46, 28, torch.complex64, torch.device("cpu"))
     assert rows.shape == (2, 28, 46) and cols.shape == (2, 24, 32) and phase.shape == (24, 46, 2)
+    assert rows.dtype == cols.dtype == phase.dtype == torch.float32
+    # The half-mode phase w = exp(2 pi i (ky + kx)(l_B - 1) / n), stored (kx, ky, re/im).
+    kx, ky = 5, 17
+    angle = 2 * math.pi * (ky + kx) * 18 / 46
+    assert abs(complex(*phase[kx, ky].tolist()) - complex(math.cos(angle), math.sin(angle))) < 1e-6
     torch.testing.assert_close(torch.complex(rows[0], rows[1]), e)
     torch.testing.assert_close(torch.complex(cols[0, :, :28], -cols[1, :, :28]), g)
     assert cols[:, :, 28:].abs().max() == 0

@@ -295,7 +295,7 @@ def template_spectrum(f_bev: Tensor, mask: Tensor | None, n_theta: int, l_A: int
     for aerial maps of side l_A.
 
     kernel: "native" (the fused CPU kernel, see `use_native`), "torch" (batched GEMMs; any device, with
-    gradients), or "auto" (native where `use_native` allows it).
+    gradients), or "auto" (native where `use_native` allows it and CBEV_NATIVE is not 0).
     """
     g = match_geometry(l_A, f_bev.shape[-1], n_t, method)
     q, c = f_bev.shape[:2]
@@ -324,6 +324,15 @@ def template_spectrum(f_bev: Tensor, mask: Tensor | None, n_theta: int, l_A: int
         return TemplateSpectra(w.reshape(q, g.n_freq, 2 * c, 2 * n_theta), g, c, n_theta)
 
 
+def _records_grad(*tensors: Tensor | None) -> bool:
+    """Whether autograd would record through any of the tensors: backward mode (requires_grad while grad mode
+    is on) or forward mode (a dual tensor with a tangent)."""
+    from torch.autograd import forward_ad
+
+    return any(t is not None and ((torch.is_grad_enabled() and t.requires_grad)
+                                  or forward_ad.unpack_dual(t).tangent is not None) for t in tensors)
+
+
 def use_native(kernel: str, g: MatchGeometry, n_theta: int, dtype: torch.dtype, device: torch.device,
                *inputs: Tensor | None) -> bool:
     """Whether templates go to the fused CPU kernel: FFT mode, float32 on the CPU, sizes it supports, and no
@@ -334,7 +343,7 @@ def use_native(kernel: str, g: MatchGeometry, n_theta: int, dtype: torch.dtype, 
         raise ValueError(f"kernel = {kernel!r} must be 'auto', 'native' or 'torch'")
     if kernel == "torch":
         return False
-    grad = torch.is_grad_enabled() and any(t is not None and t.requires_grad for t in inputs)
+    grad = _records_grad(*inputs)
     why = ("n_t == 1 is scored as an inner product" if g.inner else
            f"it runs on the CPU, not {device}" if device.type != "cpu" else
            f"it computes in float32, not {dtype}" if dtype != torch.float32 else
@@ -366,7 +375,7 @@ def _match_native(data: Tensor, aerial_index: Tensor, query_index: Tensor, templ
     if data.device.type != "cpu" or data.dtype != torch.complex64:
         raise ValueError(f"templates prepared for the native kernel need complex64 aerial spectra on the CPU, "
                          f"got {data.dtype} on {data.device}")
-    if torch.is_grad_enabled() and data.requires_grad:
+    if _records_grad(data):
         raise ValueError("templates prepared for the native kernel record no gradient; build them with "
                          "kernel='torch' to differentiate through the aerial spectra")
     return native_matching.match_pairs(data, aerial_index, query_index, template.native,
@@ -459,7 +468,7 @@ def correlate_pairwise(aerial: AerialSpectra, template: TemplateSpectra) -> Tens
         raise ValueError(f"correlate_pairwise needs aerial spectra with one batch dim, got {tuple(aerial.batch_shape)}")
     a, q, nth = aerial.batch_shape[0], len(template), template.n_theta
     if template.native is not None:
-        pairs = torch.arange(a).repeat(q), torch.arange(q).repeat_interleave(a)
+        pairs = torch.arange(a, device="cpu").repeat(q), torch.arange(q, device="cpu").repeat_interleave(a)
         return _match_native(aerial.data, *pairs, template).reshape(q, a, nth, g.n_t, g.n_t)
     with _full_precision(aerial.data.device):
         if g.inner:
@@ -498,8 +507,8 @@ def correlate_candidates(aerial: AerialSpectra, template: TemplateSpectra, index
 
     if template.native is not None:  # pairs (query p, candidate) in query order
         data = aerial.data if index is not None else aerial.data.reshape(q * k, *aerial.data.shape[2:])
-        rows = index.reshape(-1) if index is not None else torch.arange(q * k)
-        vol = _match_native(data, rows, torch.arange(q).repeat_interleave(k), template)
+        rows = index.reshape(-1) if index is not None else torch.arange(q * k, device="cpu")
+        vol = _match_native(data, rows, torch.arange(q, device="cpu").repeat_interleave(k), template)
         return vol.reshape(q, k, nth, g.n_t, g.n_t)
 
     def block(i: int, j: int) -> Tensor:
@@ -554,4 +563,4 @@ def score_volume_candidates(f_aerial_cand: Tensor, f_bev: Tensor, mask: Tensor |
 
 def _grad_kernel(kernel: str, f_aerial: Tensor) -> str:
     """"auto" becomes "torch" when the aerial maps need a gradient (the templates alone cannot tell)."""
-    return "torch" if kernel == "auto" and torch.is_grad_enabled() and f_aerial.requires_grad else kernel
+    return "torch" if kernel == "auto" and _records_grad(f_aerial) else kernel

@@ -1,10 +1,13 @@
 """The fused CPU kernel of BEV matching (csrc/match_kernel.cpp): build, load, and the tensors it reads.
 
-The kernel is compiled on first use with the system's C++ compiler (`$CXX`, else g++, c++ or clang++) for
-this machine's CPU and cached under `$CBEV_CACHE_DIR` (default `~/.cache/cbev`), keyed by the source, the
-command and the CPU, so a cache shared between different machines stays correct. Compilation takes a few
-seconds and happens once per cache. Where no compiler works, matching falls back to the PyTorch path with
-one warning. `CBEV_NATIVE=0` turns the kernel off; `CBEV_NATIVE=1` makes its absence an error.
+The kernel is compiled on first use with the system's C++ compiler (`$CXX`, which may hold a command such
+as "ccache g++", else g++, c++ or clang++) for this machine's CPU and cached in `<cache>/native`, where
+<cache> is `$CBEV_CACHE_DIR`, else `$XDG_CACHE_HOME/cbev`, else `~/.cache/cbev`. The file name is keyed by
+the source, the compiler command and version, the flags and the CPU's features; a cached library that
+does not load (say, built against another libc on a shared home) is rebuilt once. Compilation takes a
+few seconds. Where no compiler works, matching with kernel "auto" falls back to the PyTorch path with
+one warning. `CBEV_NATIVE=0` keeps kernel "auto" on the PyTorch path; `CBEV_NATIVE=1` makes a kernel
+that cannot be built an error. An explicit kernel="native" always uses the kernel (or raises).
 
 It scores (query, aerial) pairs with float32 spectra on the CPU and has no backward: `cbev.models.matching`
 uses it only where no gradient is recorded, and is the reference the tests hold it to.
@@ -17,6 +20,7 @@ import hashlib
 import math
 import os
 import platform
+import shlex
 import shutil
 import subprocess
 import tempfile
@@ -55,12 +59,25 @@ def cache_dir() -> Path:
     return Path(root) / "native"
 
 
-def compiler() -> str | None:
-    """The C++ compiler the kernel is built with: $CXX, else the first of g++, c++, clang++ on the PATH."""
-    for name in (os.environ.get("CXX"), "g++", "c++", "clang++"):
-        if name and shutil.which(name):
-            return shutil.which(name)
+def compiler() -> list[str] | None:
+    """The C++ compiler command the kernel is built with: $CXX (split like a shell word list), else the
+    first of g++, c++, clang++ on the PATH; None when there is none (or $CXX names a missing program)."""
+    if os.environ.get("CXX"):
+        cmd = shlex.split(os.environ["CXX"])
+        path = shutil.which(cmd[0]) if cmd else None
+        return [path, *cmd[1:]] if path else None
+    for name in ("g++", "c++", "clang++"):
+        if shutil.which(name):
+            return [shutil.which(name)]
     return None
+
+
+def _version(cmd: list[str]) -> str:
+    try:
+        out = subprocess.run([*cmd, "--version"], capture_output=True, text=True, timeout=60).stdout
+    except (OSError, subprocess.TimeoutExpired):
+        return "?"
+    return out.splitlines()[0] if out else "?"
 
 
 def _cpu_key() -> str:
@@ -78,22 +95,27 @@ def build(out_dir: Path | None = None) -> Path:
     """Compile the kernel (if not cached) and return the shared library's path; raises NativeUnavailable."""
     cxx = compiler()
     if cxx is None:
-        raise NativeUnavailable("no C++ compiler found (set CXX)")
-    key = hashlib.sha256("\0".join([SOURCE.read_text(), cxx, *_FLAGS, _cpu_key()]).encode()).hexdigest()[:16]
+        raise NativeUnavailable(f"no C++ compiler found (CXX = {os.environ['CXX']!r} is not a program)"
+                                if os.environ.get("CXX") else "no C++ compiler found (set CXX)")
+    blob = "\0".join([SOURCE.read_text(), *cxx, _version(cxx), *_FLAGS, _cpu_key()])
     out_dir = out_dir or cache_dir()
-    lib = out_dir / f"match_kernel-{key}.so"
+    lib = out_dir / f"match_kernel-{hashlib.sha256(blob.encode()).hexdigest()[:16]}.so"
     if lib.exists():
         return lib
-    out_dir.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=lib.name + ".", suffix=".tmp", dir=out_dir)
-    os.close(fd)
     try:
-        proc = subprocess.run([cxx, *_FLAGS, str(SOURCE), "-o", tmp], capture_output=True, text=True, timeout=300)
+        out_dir.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=lib.name + ".", suffix=".tmp", dir=out_dir)
+        os.close(fd)
+    except OSError as exc:
+        raise NativeUnavailable(f"cannot write the kernel's cache {out_dir}: {exc}") from exc
+    try:
+        proc = subprocess.run([*cxx, *_FLAGS, str(SOURCE), "-o", tmp], capture_output=True, text=True, timeout=300)
         if proc.returncode != 0:
-            raise NativeUnavailable(f"{cxx} failed on {SOURCE} (exit {proc.returncode}):\n{proc.stderr[-2000:]}")
+            raise NativeUnavailable(f"{' '.join(cxx)} failed on {SOURCE} (exit {proc.returncode}):\n"
+                                    f"{proc.stderr[-2000:]}")
         os.replace(tmp, lib)  # atomic: concurrent builders each install a complete library
     except (OSError, subprocess.TimeoutExpired) as exc:
-        raise NativeUnavailable(f"compiling {SOURCE} with {cxx} failed: {exc}") from exc
+        raise NativeUnavailable(f"compiling {SOURCE} with {' '.join(cxx)} failed: {exc}") from exc
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
@@ -106,9 +128,14 @@ _P, _I64, _I = ctypes.c_void_p, ctypes.c_int64, ctypes.c_int
 @functools.lru_cache(maxsize=1)
 def _load() -> ctypes.CDLL | NativeUnavailable:
     try:
-        lib = ctypes.CDLL(str(build()))
+        path = build()
+        try:
+            lib = ctypes.CDLL(str(path))
+        except OSError:  # a cached library this machine cannot load: build it afresh once
+            path.unlink(missing_ok=True)
+            lib = ctypes.CDLL(str(build()))
     except (NativeUnavailable, OSError) as exc:
-        return exc if isinstance(exc, NativeUnavailable) else NativeUnavailable(str(exc))
+        return exc if isinstance(exc, NativeUnavailable) else NativeUnavailable(f"loading the kernel failed: {exc}")
     fn = lib.cbev_match_pairs
     fn.argtypes = [_P, _I64, _P, _P, _I64, _P, _I64, _P, _P, _P, _P, _I, _I, _I, _I, _I, _I, _I]
     fn.restype = _I
@@ -182,21 +209,32 @@ def native_templates(rot: Tensor, n_theta: int, n: int, dft: tuple[Tensor, Tenso
     q, n_rot, c, l, _ = rot.shape
     nx, half, mt = n // 2 + 1, half_mode(n_theta), _pad(n_rot, 16)
     ex, ey = dft
-    r = rot.detach().to(torch.float32).contiguous()
-    out = torch.empty(q, nx, 2, n, c, mt)
-    if library().cbev_template_spectra(r.data_ptr(), q, n_rot, c, l, n, ex.data_ptr(), ey.data_ptr(), mt,
-                                       int(half), out.data_ptr()):
-        raise ValueError(f"the template kernel does not support {n_rot} slices padded to {mt}")
+    r = rot.detach().to("cpu", torch.float32).contiguous()
+    out = torch.empty(q, nx, 2, n, c, mt, dtype=torch.float32, device="cpu")
+    if (ex.shape != (2, nx, l) or ey.shape != (2, _pad(n, 4), l) or ex.dtype != torch.float32
+            or ey.dtype != torch.float32):
+        raise ValueError(f"dft must be pack_dft's (2, {nx}, {l}) and (2, {_pad(n, 4)}, {l}) float32, "
+                         f"got {tuple(ex.shape)} {ex.dtype} and {tuple(ey.shape)} {ey.dtype}")
+    _check(library().cbev_template_spectra(r.data_ptr(), q, n_rot, c, l, n, ex.data_ptr(), ey.data_ptr(), mt,
+                                           int(half), out.data_ptr()), f"{n_rot} slices padded to {mt}")
     return NativeTemplates(out, half, mt)
+
+
+def _check(code: int, sizes: str) -> None:
+    """The kernel's return code: 0 done, 1 sizes it was not built for, 2 out of memory."""
+    if code == 2:
+        raise MemoryError("the matching kernel could not allocate its work buffers")
+    if code:
+        raise ValueError(f"the matching kernel does not support {sizes}")
 
 
 def pack_dft(ex: Tensor, ey: Tensor) -> tuple[Tensor, Tensor]:
     """The template kernel's DFT matrices from exp(+2 pi i k x / n), ex (n // 2 + 1, l) and ey (n, l)
     (complex): planar (2, nx, l) and (2, n padded to 4, l), the padding zero."""
     n, l = ey.shape
-    ey_pad = torch.zeros(2, _pad(n, 4), l)
+    ey_pad = torch.zeros(2, _pad(n, 4), l, dtype=torch.float32, device="cpu")
     ey_pad[0, :n], ey_pad[1, :n] = ey.real, ey.imag
-    return torch.stack([ex.real, ex.imag]).to(torch.float32).contiguous(), ey_pad
+    return torch.stack([ex.real, ex.imag]).to("cpu", torch.float32).contiguous(), ey_pad
 
 
 def pack_constants(e: Tensor, g: Tensor, l_B: int) -> tuple[Tensor, Tensor, Tensor]:
@@ -205,12 +243,13 @@ def pack_constants(e: Tensor, g: Tensor, l_B: int) -> tuple[Tensor, Tensor, Tens
     phase exp(2 pi i (ky + kx)(l_B - 1) / n) as (nx, n, 2)."""
     n_t, n = e.shape
     nx, rp, qp = n // 2 + 1, _pad(n_t, 4), _pad(n_t, 16)
-    rows = torch.zeros(2, rp, n)
+    f32 = dict(dtype=torch.float32, device="cpu")
+    rows = torch.zeros(2, rp, n, **f32)
     rows[0, :n_t], rows[1, :n_t] = e.real, e.imag
-    cols = torch.zeros(2, nx, qp)
+    cols = torch.zeros(2, nx, qp, **f32)
     cols[0, :, :n_t], cols[1, :, :n_t] = g.real, -g.imag
-    k = torch.arange(n, dtype=torch.float64)
-    kx = torch.arange(nx, dtype=torch.float64)
+    k = torch.arange(n, dtype=torch.float64, device="cpu")
+    kx = torch.arange(nx, dtype=torch.float64, device="cpu")
     w = torch.exp(2j * math.pi * (kx[:, None] + k[None, :]) * (l_B - 1) / n)
     return rows, cols, torch.view_as_real(w.to(torch.complex64)).contiguous()
 
@@ -222,26 +261,35 @@ def match_pairs(aerial: Tensor, aerial_index: Tensor, query_index: Tensor, templ
     aerial: complex64 (A, n * nx, c) aerial spectra in (ky, kx) order; pairs of one query adjacent;
     constants: `pack_constants` of the geometry. The kernel spreads the pairs over PyTorch's OpenMP threads.
     """
+    if aerial.dtype != torch.complex64 or aerial.device.type != "cpu":
+        raise ValueError(f"aerial spectra must be complex64 on the CPU, got {aerial.dtype} on {aerial.device}")
     a = torch.view_as_real(aerial.detach().contiguous())
-    n, c = templates.data.shape[3], templates.data.shape[4]
-    rows, cols, phase = constants
     t = templates.data.contiguous()
-    ai = aerial_index.to(torch.int64).contiguous()
-    qi = query_index.to(torch.int64).contiguous()
-    if a.dim() != 4 or a.shape[1:] != (n * (n // 2 + 1), c, 2):
-        raise ValueError(f"aerial spectra must be (A, {n * (n // 2 + 1)}, {c}) for these templates, "
-                         f"got {tuple(aerial.shape)}")
+    if t.dim() != 6 or t.dtype != torch.float32 or t.device.type != "cpu" or t.shape[5] != templates.columns:
+        raise ValueError(f"templates must be native_templates' (Q, nx, 2, n, c, {templates.columns}) float32 on "
+                         f"the CPU, got {tuple(t.shape)} {t.dtype} on {t.device}")
+    n, c = t.shape[3], t.shape[4]
+    rows, cols, phase = constants
+    nx, rp, qp = n // 2 + 1, _pad(n_t, 4), _pad(n_t, 16)
+    for name, x, shape in (("rows", rows, (2, rp, n)), ("columns", cols, (2, nx, qp)), ("phase", phase, (nx, n, 2))):
+        if x.shape != shape or x.dtype != torch.float32 or x.device.type != "cpu" or not x.is_contiguous():
+            raise ValueError(f"constants: {name} must be contiguous float32 {shape} on the CPU for n = {n}, "
+                             f"n_t = {n_t}, got {tuple(x.shape)} {x.dtype}")
+    if a.dim() != 4 or a.shape[1:] != (n * nx, c, 2):
+        raise ValueError(f"aerial spectra must be (A, {n * nx}, {c}) for these templates, got {tuple(aerial.shape)}")
+    ai = aerial_index.to("cpu", torch.int64).contiguous()
+    qi = query_index.to("cpu", torch.int64).contiguous()
     if ai.shape != qi.shape or ai.dim() != 1:
         raise ValueError(f"aerial_index {tuple(ai.shape)} and query_index {tuple(qi.shape)} must be equal 1-D")
     # The kernel reads through these indices unchecked: out-of-range ones must stop here.
     for name, index, size in (("aerial_index", ai, a.shape[0]), ("query_index", qi, t.shape[0])):
         if index.numel() and (int(index.min()) < 0 or int(index.max()) >= size):
             raise IndexError(f"{name} reaches {int(index.min())} .. {int(index.max())}, outside 0 .. {size - 1}")
-    out = torch.empty(ai.numel(), n_theta, n_t, n_t)
-    if ai.numel() and library().cbev_match_pairs(
+    out = torch.empty(ai.numel(), n_theta, n_t, n_t, dtype=torch.float32, device="cpu")
+    if ai.numel():
+        _check(library().cbev_match_pairs(
             a.data_ptr(), a[0].numel(), ai.data_ptr(), qi.data_ptr(), ai.numel(), t.data_ptr(), t[0].numel(),
             phase.data_ptr(), rows.data_ptr(), cols.data_ptr(), out.data_ptr(), c, n, n_t, n_theta,
-            templates.columns, int(templates.half), PAIRS_PER_BLOCK):
-        raise ValueError(f"the matching kernel does not support n = {n}, n_t = {n_t}, n_theta = {n_theta}, "
-                         f"{templates.columns} template columns")
+            templates.columns, int(templates.half), PAIRS_PER_BLOCK),
+            f"n = {n}, n_t = {n_t}, n_theta = {n_theta}, {templates.columns} template columns")
     return out

@@ -17,12 +17,15 @@
 // The contraction then only needs U = sum_c A Re t^ and Z = sum_c A i Im t^ of the first half:
 // P_m = U - Z and P_{m + n_theta/2} = w (U + Z), half the multiply-adds.
 //
-// Threads: OpenMP. Loaded into a PyTorch process, the library binds to the libgomp already loaded (same
-// soname), so it shares PyTorch's thread pool, thread count (torch.set_num_threads) and wait policy instead of
-// competing with it. Every pair is computed by one thread in a fixed order, so results do not depend on the
-// thread count.
+// Threads: OpenMP. Built with GCC and loaded into a PyTorch process, the library binds to the libgomp that
+// PyTorch has already loaded (same soname), so it shares PyTorch's thread pool, thread count
+// (torch.set_num_threads) and wait policy instead of competing with it (clang's libomp would be a second
+// runtime). Every pair is computed by one thread in a fixed order, so results do not depend on the thread
+// count. Returns: 0, 1 for sizes the kernel was not built for, 2 when a work buffer cannot be allocated.
+#include <atomic>
 #include <cstdint>
 #include <cstring>
+#include <new>
 #include <vector>
 #ifdef __AVX512F__
 #include <immintrin.h>
@@ -266,40 +269,54 @@ extern "C" int cbev_template_spectra(const float* rot, int64_t q_count, int n_ro
     const int64_t cm = (int64_t)c * mt;
     const float sign = half ? -1.0f : 1.0f;
     static thread_local std::vector<float> t_buf, h_buf;
-    t_buf.resize((size_t)l * l * cm);  // (y, x, c, m) of one query, slices innermost: shared by the threads
+    try {
+        t_buf.resize((size_t)l * l * cm);  // (y, x, c, m) of one query, slices innermost: shared by the threads
+    } catch (const std::bad_alloc&) {
+        return 2;
+    }
     float* t = t_buf.data();
+    std::atomic<int> failed{0};
 #pragma omp parallel
     {
-        h_buf.resize((size_t)2 * l * cm);  // (plane, y, c, m) of one column kx: each thread its own
-        float* h = h_buf.data();
-        for (int64_t q = 0; q < q_count; ++q) {
+        float* h = nullptr;
+        try {
+            h_buf.resize((size_t)2 * l * cm);  // (plane, y, c, m) of one column kx: each thread its own
+            h = h_buf.data();
+        } catch (const std::bad_alloc&) {
+            failed = 1;
+        }
+#pragma omp barrier
+        // After the barrier every thread sees the same flag: all of them skip the work-sharing loops or none.
+        for (int64_t q = 0; q < q_count && !failed; ++q) {
             const float* r = rot + q * n_rot * c * l * l;
 #pragma omp for schedule(static)
             for (int y = 0; y < l; ++y)
                 for (int x = 0; x < l; ++x)
                     for (int ci = 0; ci < c; ++ci) {
                         float* d = t + (((int64_t)y * l + x) * c + ci) * mt;
-                        for (int m = 0; m < mt; ++m) d[m] = m < n_rot ? r[(((int64_t)m * c + ci) * l + y) * l + x] : 0.0f;
+                        for (int m = 0; m < mt; ++m)
+                            d[m] = m < n_rot ? r[(((int64_t)m * c + ci) * l + y) * l + x] : 0.0f;
                     }
 #pragma omp for schedule(static)
             for (int kx = 0; kx < nx; ++kx) {
                 float* o = out + (q * nx + kx) * 2 * n * cm;
+                const float *exr = ex + kx * l, *exi = ex + (nx + kx) * l, *eyr = ey, *eyi = ey + n_pad * l;
                 int64_t cm0 = 0;
-                for (; cm0 + 64 <= cm; cm0 += 64) template_along_x<4>(t, ex + kx * l, ex + (nx + kx) * l, l, cm, cm0, h);
-                for (; cm0 < cm; cm0 += 16) template_along_x<1>(t, ex + kx * l, ex + (nx + kx) * l, l, cm, cm0, h);
-                for (cm0 = 0; cm0 + 32 <= cm; cm0 += 32) template_along_y<2>(h, ey, ey + n_pad * l, l, n, cm, cm0, sign, o);
-                for (; cm0 < cm; cm0 += 16) template_along_y<1>(h, ey, ey + n_pad * l, l, n, cm, cm0, sign, o);
+                for (; cm0 + 64 <= cm; cm0 += 64) template_along_x<4>(t, exr, exi, l, cm, cm0, h);
+                for (; cm0 < cm; cm0 += 16) template_along_x<1>(t, exr, exi, l, cm, cm0, h);
+                for (cm0 = 0; cm0 + 32 <= cm; cm0 += 32) template_along_y<2>(h, eyr, eyi, l, n, cm, cm0, sign, o);
+                for (; cm0 < cm; cm0 += 16) template_along_y<1>(h, eyr, eyi, l, n, cm, cm0, sign, o);
             }
         }
     }
-    return 0;
+    return failed ? 2 : 0;
 }
 
 // Score volumes of j_count pairs: pair j matches aerial row aerial_index[j] of the aerial spectra `aerial`
 // (rows of n x nx x c complex, ky-major) with the templates of query query_index[j] (pairs of one query must
 // be adjacent to share work). Templates: (Q, nx, 2, n, c, mt) planar; phase (nx, n, 2), only in half mode;
 // inv_rows (2, rp, n); inv_cols (2, nx, qp); out (J, n_theta, n_t, n_t). Each OpenMP thread takes one
-// contiguous range of pairs. Returns 0, or 1 when the sizes are outside what the kernel was built for.
+// contiguous range of pairs.
 extern "C" int cbev_match_pairs(const float* aerial, int64_t aerial_stride, const int64_t* aerial_index,
                                 const int64_t* query_index, int64_t j_count, const float* templates,
                                 int64_t template_stride, const float* phase, const float* inv_rows,
@@ -321,6 +338,7 @@ extern "C" int cbev_match_pairs(const float* aerial, int64_t aerial_stride, cons
     const int64_t p_size = (int64_t)n * 2 * s.mp, r_size = (int64_t)nx * s.rp * 2 * s.mp;
     const int64_t out_size = (int64_t)nth * nt * nt;
     static thread_local std::vector<float> p_buf, r_buf;  // reused across calls: no fresh pages per call
+    std::atomic<int> failed{0};
 #pragma omp parallel
     {
         int thread = 0, threads = 1;
@@ -328,9 +346,14 @@ extern "C" int cbev_match_pairs(const float* aerial, int64_t aerial_stride, cons
         thread = omp_get_thread_num();
         threads = omp_get_num_threads();
 #endif
-        const int64_t j0 = j_count * thread / threads, j1 = j_count * (thread + 1) / threads;
-        if ((int64_t)p_buf.size() < 4 * p_size) p_buf.resize(4 * p_size);
-        if ((int64_t)r_buf.size() < block * r_size) r_buf.resize(block * r_size);
+        int64_t j0 = j_count * thread / threads, j1 = j_count * (thread + 1) / threads;
+        try {
+            if ((int64_t)p_buf.size() < 4 * p_size) p_buf.resize(4 * p_size);
+            if ((int64_t)r_buf.size() < block * r_size) r_buf.resize(block * r_size);
+        } catch (const std::bad_alloc&) {
+            failed = 1;
+            j1 = j0;  // this thread's pairs are left undone; the call reports the failure
+        }
         for (int64_t b0 = j0; b0 < j1;) {
             int64_t b1 = b0 + 1;  // a block: up to `block` adjacent pairs of one query
             while (b1 < j1 && b1 - b0 < block && query_index[b1] == query_index[b0]) ++b1;
@@ -353,5 +376,5 @@ extern "C" int cbev_match_pairs(const float* aerial, int64_t aerial_stride, cons
             b0 = b1;
         }
     }
-    return 0;
+    return failed ? 2 : 0;
 }
