@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import math
 import shutil
+import sys
 import warnings
 
 import pytest
@@ -61,6 +62,17 @@ def test_results_do_not_depend_on_the_thread_count(n_theta):
     finally:
         torch.set_num_threads(threads)
     assert all(torch.equal(o, out[0]) for o in out[1:])
+
+
+@needs_compiler
+@pytest.mark.skipif(not sys.platform.startswith("linux") or "OpenMP" not in torch.__config__.parallel_info(),
+                    reason="reads /proc/self/maps; needs a PyTorch built with OpenMP")
+def test_the_kernel_shares_torchs_openmp_runtime():
+    # One libgomp in the process: the kernel's threads are PyTorch's threads, not a second pool.
+    native_matching.library()
+    with open("/proc/self/maps") as f:
+        runtimes = {line.split()[-1] for line in f if "libgomp" in line or "libomp" in line or "libiomp" in line}
+    assert len(runtimes) == 1, runtimes
 
 
 @needs_compiler
