@@ -52,7 +52,7 @@ from cbev.io import write_csv
 from cbev.malloc import keep_freed_memory
 from cbev.models import native_matching
 from cbev.models.matching import (aerial_spectrum, correlate_candidates, match_geometry, rotate_templates,
-                                  template_spectrum)
+                                  template_spectrum, use_native)
 
 
 @dataclass(frozen=True)
@@ -104,9 +104,8 @@ def executed_flops(case: Case, native: bool) -> float:
 
 def uses_native(case: Case) -> bool:
     """Whether `fft` (template_spectrum's default kernel) runs the fused kernel for this case on the CPU."""
-    with torch.no_grad():
-        return template_spectrum(torch.zeros(1, case.c, case.l_B, case.l_B), None, case.n_theta, case.l_A,
-                                 case.n_t).native is not None
+    geometry = match_geometry(case.l_A, case.l_B, case.n_t)
+    return use_native("auto", geometry, case.n_theta, torch.float32, torch.device("cpu"))
 
 
 def direct_flops(case: Case) -> float:

@@ -301,13 +301,13 @@ def template_spectrum(f_bev: Tensor, mask: Tensor | None, n_theta: int, l_A: int
     q, c = f_bev.shape[:2]
     with _full_precision(f_bev.device):
         dtype = _compute_dtype(f_bev)
+        f, m = f_bev.to(dtype), None if mask is None else mask.to(dtype)
         if use_native(kernel, g, n_theta, dtype, f_bev.device, f_bev, mask):
             n_rot = n_theta // 2 if native_matching.half_mode(n_theta) else n_theta
-            m = None if mask is None else mask.to(dtype)
-            rot = _rotate_stacked(f_bev.to(dtype), m, n_theta, n_rot)[:, :, :c].transpose(0, 1)
+            rot = _rotate_stacked(f, m, n_theta, n_rot)[:, :, :c].transpose(0, 1)
             native = native_matching.native_templates(rot, n_theta, g.fft_size, _native_dft(g.fft_size, g.l_B))
             return TemplateSpectra(native.data, g, c, n_theta, native)
-        rot = _rotate_stacked(f_bev.to(dtype), None if mask is None else mask.to(dtype), n_theta)[:, :, :c]
+        rot = _rotate_stacked(f, m, n_theta)[:, :, :c]
         if g.inner:
             flat = rot.permute(1, 2, 3, 4, 0).reshape(q, c * g.l_B * g.l_B, n_theta)
             return TemplateSpectra(flat, g, c, n_theta)
@@ -372,9 +372,6 @@ def _native_constants(n: int, l_B: int, n_t: int) -> tuple[Tensor, Tensor, Tenso
 def _match_native(data: Tensor, aerial_index: Tensor, query_index: Tensor, template: TemplateSpectra) -> Tensor:
     """Volumes (J, n_theta, n_t, n_t) of the pairs through the fused kernel; data (A, n_freq, c) complex64."""
     g = template.geometry
-    if data.device.type != "cpu" or data.dtype != torch.complex64:
-        raise ValueError(f"templates prepared for the native kernel need complex64 aerial spectra on the CPU, "
-                         f"got {data.dtype} on {data.device}")
     if _records_grad(data):
         raise ValueError("templates prepared for the native kernel record no gradient; build them with "
                          "kernel='torch' to differentiate through the aerial spectra")

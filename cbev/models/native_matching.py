@@ -262,7 +262,8 @@ def match_pairs(aerial: Tensor, aerial_index: Tensor, query_index: Tensor, templ
     constants: `pack_constants` of the geometry. The kernel spreads the pairs over PyTorch's OpenMP threads.
     """
     if aerial.dtype != torch.complex64 or aerial.device.type != "cpu":
-        raise ValueError(f"aerial spectra must be complex64 on the CPU, got {aerial.dtype} on {aerial.device}")
+        raise ValueError(f"templates prepared for the native kernel need complex64 aerial spectra on the CPU, "
+                         f"got {aerial.dtype} on {aerial.device}")
     a = torch.view_as_real(aerial.detach().contiguous())
     t = templates.data.contiguous()
     if t.dim() != 6 or t.dtype != torch.float32 or t.device.type != "cpu" or t.shape[5] != templates.columns:
