@@ -113,20 +113,74 @@ def test_killed_training_resumes_to_the_uninterrupted_result(stage, kill_at, che
     assert_same_training(reference_run / stage, out)
 
 
-def test_a_checkpoint_of_another_configuration_is_set_aside(training_world, reference_run, tmp_path, run_cbev,
+def _trained_epochs(proc, stage: str = "stage1") -> list[int]:
+    return [e for e in range(1, EPOCHS + 1) if f"{stage} epoch {e}:" in proc.stdout]
+
+
+def test_a_finished_training_leaves_no_checkpoint_to_resume(training_world, reference_run, tmp_path, run_cbev,
                                                            assert_same_training):
-    """The reference run's finished checkpoint, left in the folder of a run with another seed, is not
-    resumed (that would train nothing): the run starts afresh and ends as it does without the file."""
+    """Once model.pt is written the checkpoint is retired: the job rerun (Snakemake removes model.pt
+    first, -R / --forcerun) trains every epoch again instead of returning the old weights."""
+    out = tmp_path / "run"
+    args = training_world.train_args("stage1", out)
+    first = run_cbev(*args)
+    assert first.returncode == 0, first.stderr[-3000:]
+    assert not (out / "checkpoints").exists()
+    (out / "model.pt").unlink()
+    again = run_cbev(*args)
+    assert again.returncode == 0, again.stderr[-3000:]
+    assert _trained_epochs(again) == [1, 2]
+    assert_same_training(reference_run / "stage1", out)
+
+
+def _finished_checkpoint(training_world, tmp_path: Path, out: Path, prepared: Path | None = None) -> None:
+    """A last.pt at the end of training (killed before model.pt): what a finished job used to leave."""
+    args = training_world.train_args("stage1", out)
+    if prepared is not None:
+        args[args.index("--prepared") + 1] = str(prepared)
+    _kill_at("end-of-training", args, tmp_path)
+    assert (out / "checkpoints" / "last.pt").is_file()
+
+
+def test_a_checkpoint_of_another_configuration_is_set_aside(training_world, tmp_path, run_cbev,
+                                                           assert_same_training):
+    """A checkpoint of the last epoch, left in the folder of a run with another seed, is not resumed
+    (that would train nothing): it is renamed aside, the run starts afresh and ends as it does without it."""
     def args(out):
         return training_world.train_args("stage1", out, overlay=training_world.overlay_with(seed=1))
 
     stale = tmp_path / "stale"
-    (stale / "checkpoints").mkdir(parents=True)
-    shutil.copy(reference_run / "stage1" / "checkpoints" / "last.pt", stale / "checkpoints" / "last.pt")
+    _finished_checkpoint(training_world, tmp_path, stale)
     proc = run_cbev(*args(stale))
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "written by another configuration" in proc.stdout
-    assert [e for e in range(1, EPOCHS + 1) if f"stage1 epoch {e}:" in proc.stdout] == [1, 2]
+    assert _trained_epochs(proc) == [1, 2]
+    assert (stale / "checkpoints" / "last.pt.foreign").is_file()
     fresh = run_cbev(*args(tmp_path / "fresh"))
     assert fresh.returncode == 0, fresh.stderr[-3000:]
     assert_same_training(tmp_path / "fresh", stale)
+
+
+def test_a_checkpoint_of_other_prepared_data_is_set_aside(training_world, tmp_path, run_cbev):
+    """Same config, but the prepared data was rewritten since the checkpoint: the run trains afresh."""
+    prepared = tmp_path / "prepared"
+    shutil.copytree(training_world.prepared, prepared)
+    out = tmp_path / "run"
+    _finished_checkpoint(training_world, tmp_path, out, prepared)
+    os.utime(prepared / "pano.npy")  # e.g. `prepare` rerun after a change of prepare.sizes
+    args = training_world.train_args("stage1", out)
+    args[args.index("--prepared") + 1] = str(prepared)
+    proc = run_cbev(*args)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert _trained_epochs(proc) == [1, 2]
+
+
+def test_an_unreadable_checkpoint_is_kept_aside_not_deleted(training_world, tmp_path, run_cbev):
+    out = tmp_path / "run"
+    (out / "checkpoints").mkdir(parents=True)
+    (out / "checkpoints" / "last.pt").write_bytes(b"PK\x03\x04 truncated")
+    proc = run_cbev(*training_world.train_args("stage1", out))
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "unreadable" in proc.stdout
+    assert (out / "checkpoints" / "last.pt.unreadable").read_bytes() == b"PK\x03\x04 truncated"
+    assert _trained_epochs(proc) == [1, 2]

@@ -17,22 +17,38 @@ import torch
 from torch.utils.data import DataLoader
 from tqdm import tqdm
 
-from cbev.config import config_hash
 from cbev.data.dataset import ImageDataset, PairDataset, PreparedData
 from cbev.errors import CbevError, ConfigError
 from cbev.io import torch_save, write_csv
 from cbev.train import distributed as dist_utils
 from cbev.train.checkpoint import latest_checkpoint, load_checkpoint, save_checkpoint
+from cbev.train.job_identity import job_digest
 from cbev.train.losses import in_batch_recall_at_1, similarity_logits
 from cbev.train.sampler import HardNegativeBatchSampler
 from cbev.train.schedule import cosine_with_warmup
 
 
+class UnreadableCheckpoint(Exception):
+    """A checkpoint file that cannot be read (truncated, from a newer torch, a transient I/O error)."""
+
+
 def _checkpoint_hash(path: Path) -> str | None:
+    """The job digest a checkpoint was written under; None for a cbev checkpoint without one."""
     try:
-        return torch.load(path, map_location="cpu", weights_only=True)["extra"].get("config_hash")
-    except Exception:  # unreadable: treated as foreign, so the run starts afresh
-        return None
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:
+        raise UnreadableCheckpoint(str(exc).splitlines()[0] if str(exc) else type(exc).__name__) from exc
+    return payload.get("extra", {}).get("config_hash") if isinstance(payload, dict) else None
+
+
+def _set_aside(path: Path, why: str) -> Path:
+    """Rename a checkpoint that will not be resumed, never delete it (it may be a day of training)."""
+    target = path.with_name(f"{path.name}.{why}")
+    n = 1
+    while target.exists():
+        target, n = path.with_name(f"{path.name}.{why}.{n}"), n + 1
+    path.rename(target)
+    return target
 
 
 def resolve_device(name: str) -> torch.device:
@@ -176,17 +192,25 @@ def train(stage: str, config: dict, prepared: str | Path, benchmark: str, orient
     start_epoch, start_batch, history = 0, 0, []
     resumed_losses, resumed_recalls = [], []  # batches of the resumed epoch trained before its checkpoint
     ckpt_dir = out_dir / "checkpoints"
-    # A checkpoint is resumed only if it was written by this very job (same config, data and stage);
-    # a stale one from an earlier config is set aside, never mixed in.
-    run_hash = config_hash({"stage": stage, "model": config["model"], "train": tcfg, "seed": seed,
-                            "benchmark": benchmark, "orientation": orientation, "aerial": aerial_array,
-                            "rows": len(rows), "mining": str(mining_model), "init": str(init_model)})
+    # A checkpoint is resumed only if it was written by this very job (same config, arguments, input
+    # files and code); another is set aside (renamed), never mixed in.
+    run_hash = job_digest(config, {"stage": stage, "benchmark": benchmark, "orientation": orientation,
+                                   "aerial": aerial_array, "min_distance_m": min_distance_m},
+                          prepared, {"mining": mining_model, "init": init_model})
     # Rank 0 decides, as it alone writes checkpoints: every rank then resumes the same one, or none.
     last = latest_checkpoint(ckpt_dir) if dist_utils.is_main() else None
-    if last is not None and _checkpoint_hash(last) != run_hash:
-        print(f"ignoring {last}: written by another configuration")
-        last.unlink()
-        last = None
+    if last is not None:
+        try:
+            foreign = _checkpoint_hash(last) != run_hash
+            why = "foreign"
+        except UnreadableCheckpoint as exc:
+            foreign, why = True, "unreadable"
+            print(f"cannot read {last} ({exc})")
+        if foreign:
+            aside = _set_aside(last, why)
+            print(f"ignoring {last}: written by another configuration, data or code" if why == "foreign"
+                  else f"ignoring {last}: unreadable", f"(kept as {aside.name})")
+            last = None
     last = dist_utils.broadcast_from_main(last)
     if last is not None:
         state = load_checkpoint(last, model=net, optimizer=optimizer, scheduler=scheduler, sampler=sampler,
@@ -261,5 +285,9 @@ def train(stage: str, config: dict, prepared: str | Path, benchmark: str, orient
         write_csv(pd.DataFrame(history), out_dir / "log.csv")
         torch_save({"model": net.state_dict(), "stage": stage, "model_config": config["model"],
                     "dataset": dataset_name, "benchmark": benchmark, "orientation": orientation}, final)
+        # A finished job's checkpoint is retired: a rerun (a changed input, -R, --forcerun) trains anew.
+        (ckpt_dir / "last.pt").unlink(missing_ok=True)
+        if ckpt_dir.is_dir() and not any(ckpt_dir.iterdir()):
+            ckpt_dir.rmdir()
     dist_utils.barrier()
     return final
