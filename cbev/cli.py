@@ -177,6 +177,15 @@ def _compare(args: argparse.Namespace, config: dict) -> int:
     return 1 if result.failed and not args.exit_zero else 0
 
 
+@command("claims")
+def _claims(args: argparse.Namespace, config: dict) -> None:
+    from cbev.report import claims
+
+    frame = claims.write_claims(claims.read_claim_inputs(args.results), config["claims"], args.out_md,
+                                args.out_csv)
+    print(claims.summary_line(frame))
+
+
 @command("update-expected")
 def _update_expected(args: argparse.Namespace, config: dict) -> None:
     from cbev.report import compare
@@ -264,6 +273,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--exit-zero", action="store_true", help="exit 0 when the comparison fails (errors still 2)")
     p.add_argument("--check", default=None, metavar="REPORT_CSV",
                    help="only read a written compare.csv: exit 1 if anything in it fails")
+    p = sub.add_parser("claims", parents=[common],
+                       help="the paper's claims against our results: HOLDS, FAILS or N/A each")
+    p.add_argument("--results", nargs="+", required=True,
+                   help="result CSVs (results/data/table*.csv; with several seeds also the per-seed "
+                        "results/eval/.../seedN.csv)")
+    p.add_argument("--out-md", required=True, help="the report (summary line, then one row per claim)")
+    p.add_argument("--out-csv", required=True, help="the same rows as CSV, machine-readable")
     p = sub.add_parser("update-expected", parents=[common],
                        help="rewrite tests/expected/<flavour>.csv from the current results")
     p.add_argument("--results", nargs="+", required=True)

@@ -79,3 +79,10 @@ compare:
   paper: {recall: 1.0, position_m: 0.3, orientation_deg: 0.5, side_m: 0.5}   # points, m, deg, m
   # Against tests/expected/<flavour>.csv, absolute, every metric (runs are deterministic on CPU):
   expected: 1.0e-6
+
+claims:
+  # Thresholds of `snakemake claims` (cbev/report/claims.py), the choices in the paper's claims:
+  position_fraction_of_centre: 0.333   # Table 4: median position error < this x the centre guess's
+  heading_deg: 15.0                     # Table 4: median heading error (unknown orientation) < this
+  mindist_relative_change: 0.25         # Table 7: |median error at 50 m - at 0 m| < this x at 0 m
+  sd_factor: 2.0                        # several seeds: a mean difference must exceed this many sd

@@ -43,7 +43,7 @@ $defs:
       min_distance_m: {type: number, minimum: 0}
       checkpoint_every: {$ref: "#/$defs/posint"}
 required: [flavour, seed, seeds, device, data_dir, datasets, synthetic, prepare, protocol, model, train, eval,
-           compare]
+           compare, claims]
 properties:
   flavour: {type: string, enum: [synthetic, smoke, paper, synthetic_seeds, synthetic_large]}
   seed: {type: integer, minimum: 0}
@@ -200,3 +200,25 @@ properties:
         type: number
         minimum: 0
         description: absolute tolerance against tests/expected/<flavour>.csv
+  claims:
+    type: object
+    additionalProperties: false
+    required: [position_fraction_of_centre, heading_deg, mindist_relative_change, sd_factor]
+    description: thresholds of `snakemake claims` (tables/claims.md), the choices in the paper's claims
+    properties:
+      position_fraction_of_centre:
+        type: number
+        exclusiveMinimum: 0
+        description: "Table 4: C-BEV's median position error must be below this fraction of the aerial-centre guess's"
+      heading_deg:
+        type: number
+        exclusiveMinimum: 0
+        description: "Table 4: C-BEV's median heading error with unknown orientation must be below this (degrees)"
+      mindist_relative_change:
+        type: number
+        exclusiveMinimum: 0
+        description: "Table 7: a 50 m minimum distance must change the median position error by less than this fraction of its 0 m value"
+      sd_factor:
+        type: number
+        minimum: 0
+        description: "several seeds: a claim holds only where the mean margin (paired by seed) exceeds this many standard deviations over the seeds"
