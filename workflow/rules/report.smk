@@ -128,6 +128,7 @@ rule figures:
 rule tables:
     input:
         expand("tables/table{n}.{ext}", n=range(1, 8), ext=["md", "tex"]),
+        "tables/claims.md",
         rules.figures.input,
 
 
@@ -174,6 +175,32 @@ rule compare:
         ENV
     shell:
         "python -m cbev compare --check {input} 2>&1 | tee {log}"
+
+
+# `snakemake claims`: each claim of the paper (tables 1-4, 6, 7) HOLDS, FAILS or is N/A on our rows
+# (cbev/report/claims.py). The collected tables hold the means over seeds; with several seeds the
+# per-seed rows come too, so that differences are judged paired by seed.
+CLAIM_TABLES = expand("results/data/table{n}.csv", n=(1, 2, 3, 4, 6, 7))
+CLAIM_RUNS = sorted({p for n in (1, 2, 3, 4, 6, 7) for p in table_eval_csvs(n)}) if len(SEEDS) > 1 else []
+
+
+rule claims:
+    input:
+        tables=CLAIM_TABLES,
+        runs=CLAIM_RUNS,
+    output:
+        md=report("tables/claims.md", category="Claims"),
+        csv="tables/claims.csv",
+    params:
+        cfg=cfg_json("claims"),
+    localrule: True
+    log:
+        "logs/claims.log",
+    conda:
+        ENV
+    shell:
+        "python -m cbev claims --results {input.tables} {input.runs} --out-md {output.md} "
+        "--out-csv {output.csv} --config-json {params.cfg:q} > {log} 2>&1"
 
 
 # `snakemake update_expected`: accept the current numbers as this flavour's expected ones (review
