@@ -172,8 +172,10 @@ def train(stage: str, config: dict, prepared: str | Path, benchmark: str, orient
         warnings.filterwarnings("ignore", message="Grad strides do not match bucket view strides")
         model = torch.nn.parallel.DistributedDataParallel(
             model, device_ids=[device.index] if device.type == "cuda" else None)
-    steps_per_epoch = len(sampler.batches(0))
-    if steps_per_epoch == 0:
+    # Each query is in at most one batch of an epoch, so no epoch yields more batches than this; the
+    # schedule must not reach lr 0 before the last epoch whatever mining yields.
+    steps_per_epoch = len(rows) // tcfg["batch_size"]
+    if len(sampler.batches(0)) == 0:
         raise ValueError(f"{len(rows)} training queries make no full batch of {tcfg['batch_size']}")
     optimizer = torch.optim.AdamW(model.parameters(), lr=tcfg["lr"], weight_decay=tcfg["weight_decay"])
     scheduler = cosine_with_warmup(optimizer, warmup_steps=int(tcfg["warmup_epochs"] * steps_per_epoch),
@@ -212,6 +214,14 @@ def train(stage: str, config: dict, prepared: str | Path, benchmark: str, orient
                   else f"ignoring {last}: unreadable", f"(kept as {aside.name})")
             last = None
     last = dist_utils.broadcast_from_main(last)
+    if stage == "stage2" and mining_model is not None:
+        from cbev.models.retrieval import RetrievalModel
+
+        miner = RetrievalModel(config["model"]["backbone"]).to(device)
+        miner.load_state_dict(torch.load(mining_model, map_location=device, weights_only=True)["model"])
+        mine_with(miner)
+        del miner
+    mined = (sampler.neighbours, sampler.neighbour_source)  # restored after the random epochs
     if last is not None:
         state = load_checkpoint(last, model=net, optimizer=optimizer, scheduler=scheduler, sampler=sampler,
                                 map_location=device)
@@ -220,20 +230,22 @@ def train(stage: str, config: dict, prepared: str | Path, benchmark: str, orient
         resumed_losses, resumed_recalls = state["extra"].get("losses", []), state["extra"].get("recalls", [])
     elif init_model is not None:
         _load_init(net, init_model, stage, device)
-    if last is None and stage == "stage2" and mining_model is not None:
-        from cbev.models.retrieval import RetrievalModel
-
-        miner = RetrievalModel(config["model"]["backbone"]).to(device)
-        miner.load_state_dict(torch.load(mining_model, map_location=device, weights_only=True)["model"])
-        mine_with(miner)
-        del miner
     autocast = (torch.autocast("cuda", dtype=torch.bfloat16) if device.type == "cuda" else nullcontext())
     every = int(tcfg["mining_every"])
 
+    # Random batches for the first `random_epochs`: negatives mined on random weights are mostly
+    # the query's own surroundings (overlapping tiles), which a net trained from scratch cannot tell apart.
+    random_epochs = int(tcfg.get("random_epochs", 0))
     for epoch in range(start_epoch, tcfg["epochs"]):
+        if epoch < random_epochs:
+            if sampler.neighbours is not None:
+                sampler.set_neighbours(None)
+        elif sampler.neighbours is None and mined[0] is not None:
+            sampler.set_neighbours(mined[0], source=mined[1])
         sampler.set_epoch(epoch)
         train_set.set_epoch(epoch)
-        if stage == "stage1" and start_batch == 0 and epoch >= every and epoch % every == 0:
+        if (stage == "stage1" and start_batch == 0 and epoch >= max(every, random_epochs)
+                and (epoch % every == 0 or epoch == random_epochs)):
             mine_with(net)  # embeddings of the current model, recomputed every e epochs
         batches = sampler.batches(epoch)
         local = [b[world.rank * len(b) // world.size:(world.rank + 1) * len(b) // world.size] for b in batches]

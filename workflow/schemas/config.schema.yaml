@@ -42,6 +42,7 @@ $defs:
       temperature: {type: number, exclusiveMinimum: 0, description: stage 1 only}
       min_distance_m: {type: number, minimum: 0}
       checkpoint_every: {$ref: "#/$defs/posint"}
+      random_epochs: {type: integer, minimum: 0, description: "epochs of random batches before hard-negative mining starts"}
 required: [flavour, seed, seeds, device, data_dir, datasets, synthetic, prepare, protocol, model, train, eval,
            compare, claims]
 properties:

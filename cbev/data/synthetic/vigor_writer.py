@@ -86,14 +86,16 @@ def _place_panoramas(allowed: np.ndarray, margin: int, tiles: int, per_region: i
     """Camera pixels (row, col, relative to the world's corner, in native px) and their positive tile.
 
     Search region of tile a: cells [margin + 64 a + 32, margin + 64 a + 96); interior tiles only.
-    Candidates are spread at most one per quarter region before the first `per_region` are taken.
+    Candidates are spread at most one per sub-region (a region split into s x s, s = 2 for up to 4
+    panoramas, else ceil(sqrt(per_region))) before the first `per_region` are taken.
     """
     lo = margin + STEP_CELLS + STEP_CELLS // 2              # region of tile 1 starts here
     hi = margin + STEP_CELLS * (tiles - 1) + STEP_CELLS // 2  # region of tile T-2 ends here
     rr, cc = np.nonzero(allowed[lo:hi, lo:hi])
     rr, cc = rr + lo, cc + lo
     half = STEP_CELLS // 2
-    qa, qb = (rr - margin - half) // half, (cc - margin - half) // half  # quarter-region bins
+    sub = STEP_CELLS // max(2, int(np.ceil(np.sqrt(per_region))))  # side of a sub-region bin
+    qa, qb = (rr - margin - half) // sub, (cc - margin - half) // sub
     prio = rng.random(rr.size)
     bins = qa * 100_000 + qb
     order = np.lexsort((prio, bins))
