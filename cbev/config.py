@@ -117,3 +117,10 @@ def config_hash(section: Any) -> str:
     """Short stable hash of a (part of a) config, recorded in every result row."""
     blob = json.dumps(section, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(blob.encode()).hexdigest()[:12]
+
+
+def prior_temperature(config: dict) -> float:
+    """Temperature of the stage-1 log prior: `eval.prior_temperature`, or when null the temperature
+    stage 1 was trained at (its logits are calibrated at that scale; a second knob could disagree)."""
+    value = config["eval"].get("prior_temperature")
+    return float(config["train"]["stage1"]["temperature"] if value is None else value)

@@ -306,7 +306,7 @@ CONFIG_CASES = {
     "wrong-nested-type": ("train:\n  stage1: {batch_size: 8.5}\n", "[train.stage1.batch_size]",
                           "8.5 is not of type 'integer'"),
     "n_t-too-large": ("model:\n  stage2:\n    n_t: {vigor: 20, cvusa: 1, cvact: 1}\n",
-                      "[model.stage2.n_t.vigor]", "n_t = 20 > l_A - l_B + 1 = 8 (l_A = 16, l_B = 9)"),
+                      "[model.stage2.n_t.vigor]", "n_t = 20 > l_A - l_B + 1 = 10 (l_A = 16, l_B = 7)"),
     "l_B-above-l_A": ("model:\n  stage2:\n    stride: 8\n", "[model.stage2.l_B.vigor]",
                       "l_B = 9 exceeds l_A = 8"),
     "stride-without-channels": ("model:\n  stage2:\n    stride: 32\n    l_B: {vigor: 2, cvusa: 2, cvact: 2}\n"

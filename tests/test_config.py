@@ -21,7 +21,7 @@ def test_shipped_configs_are_valid(overlay):
     ({"seed": "zero"}, "seed", "not of type 'integer'"),
     ({"datasets": {"vigor": {"labels": "fixed"}}}, "datasets.vigor.labels", "is not one of"),
     ({"model": {"stage2": {"n_t": {"vigor": 20}}}}, "model.stage2.n_t.vigor", "l_A - l_B + 1"),
-    ({"model": {"stage2": {"stride": 8}}}, "model.stage2.l_B.vigor", "exceeds l_A = 8"),
+    ({"model": {"stage2": {"stride": 16}}}, "model.stage2.l_B.vigor", "exceeds l_A = 4"),
 ])
 def test_bad_config_names_the_key(overrides, key, words):
     with pytest.raises(ConfigError) as err:
@@ -49,3 +49,12 @@ def test_cli_reports_config_error_and_exits_nonzero(tmp_path):
     ok = subprocess.run([sys.executable, "-m", "cbev", "check-config", "--config-json",
                          json.dumps({"seed": 3})], capture_output=True, text=True, cwd=REPO_ROOT)
     assert ok.returncode == 0, ok.stderr
+
+
+def test_prior_temperature_follows_stage1_unless_set():
+    from cbev.config import load_config, prior_temperature
+
+    config = load_config()
+    assert config["eval"]["prior_temperature"] is None
+    assert prior_temperature(config) == config["train"]["stage1"]["temperature"]
+    assert prior_temperature(load_config(overrides={"eval": {"prior_temperature": 0.2}})) == 0.2
