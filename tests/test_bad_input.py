@@ -307,8 +307,8 @@ CONFIG_CASES = {
                           "8.5 is not of type 'integer'"),
     "n_t-too-large": ("model:\n  stage2:\n    n_t: {vigor: 20, cvusa: 1, cvact: 1}\n",
                       "[model.stage2.n_t.vigor]", "n_t = 20 > l_A - l_B + 1 = 10 (l_A = 16, l_B = 7)"),
-    "l_B-above-l_A": ("model:\n  stage2:\n    stride: 8\n", "[model.stage2.l_B.vigor]",
-                      "l_B = 9 exceeds l_A = 8"),
+    "l_B-above-l_A": ("model:\n  stage2:\n    stride: 16\n", "[model.stage2.l_B.vigor]",
+                      "l_B = 7 exceeds l_A = 4"),
     "stride-without-channels": ("model:\n  stage2:\n    stride: 32\n    l_B: {vigor: 2, cvusa: 2, cvact: 2}\n"
                                 "    n_t: {vigor: 1, cvusa: 1, cvact: 1}\n",
                                 "[model.stage2.channels]", "stride 32 has no channel count"),
