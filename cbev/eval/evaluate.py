@@ -20,7 +20,7 @@ from cbev.eval.metrics import angle_errors, hit_rate, one_percent_k, recall_at_k
 from cbev.eval.retrieval import retrieve
 from cbev.models.matching import (AerialSpectra, aerial_spectrum, correlate_candidates, match_geometry,
                                   score_volume, template_spectrum)
-from cbev.models.pose import expected_pose
+from cbev.models.pose import expected_pose, position_errors_m
 from cbev.report.results import data_source, result_frame
 from cbev.train.trainer import build_model, embed, resolve_device
 
@@ -230,8 +230,7 @@ def _pose_rows(model, data, rows, refs, positives, headings, f_aerial, f_bev, ma
     q = data.queries.iloc[rows]
     true_r, true_c = q["cam_row_stage2"].to_numpy(), q["cam_col_stage2"].to_numpy()
     mpp = data.references["m_per_px_stage2"].to_numpy()[refs[positives]]
-    # Cell i of a stride-s map covers pixels [s i, s (i + 1)): its centre is at s (i + 0.5).
-    err = np.hypot((row + 0.5) * stride - true_r, (col + 0.5) * stride - true_c) * mpp
+    err = position_errors_m(row, col, stride, true_r, true_c, mpp)
     centre = data.arrays["aerial_stage2"].shape[1] / 2
     guess = np.hypot(centre - true_r, centre - true_c) * mpp
     for method, e in (("cbev", err), ("centre_guess", guess)):

@@ -8,13 +8,14 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import numpy as np
 import torch
 from torch import Tensor
 
 from cbev.models.matching import match_geometry
 
 __all__ = ["Pose", "hypothesis_cells", "hypothesis_headings", "retrieval_score", "pose_probabilities",
-           "pose_probability_map", "expected_pose", "argmax_pose"]
+           "pose_probability_map", "expected_pose", "argmax_pose", "position_errors_m"]
 
 
 class Pose(NamedTuple):
@@ -88,3 +89,15 @@ def argmax_pose(volume: Tensor, l_A: int, l_B: int) -> Pose:
     base = match_geometry(l_A, l_B, n_t).offset + (l_B - 1) / 2.0
     dtype = volume.dtype if volume.is_floating_point() else torch.float32
     return Pose(i.to(dtype) + base, j.to(dtype) + base, k.to(dtype) * (360.0 / n_theta))
+
+
+def position_errors_m(row_cells, col_cells, stride: float, true_row_px, true_col_px, m_per_px) -> np.ndarray:
+    """Metric distance between a pose's translation (aerial-map cells, as `expected_pose` returns it) and
+    the true camera pixel of the aerial image the map was computed from.
+
+    Cell i of a stride-s map covers pixels [s i, s (i + 1)): its centre is at s (i + 0.5). `m_per_px`:
+    the image's ground resolution (scalar or one per pair).
+    """
+    row, col = np.asarray(row_cells), np.asarray(col_cells)
+    return np.hypot((row + 0.5) * stride - np.asarray(true_row_px),
+                    (col + 0.5) * stride - np.asarray(true_col_px)) * np.asarray(m_per_px)
