@@ -57,6 +57,11 @@ train:
   # synthetic world, stage 2 with 16 rotations learns 4 x slower than with known orientation (in-batch
   # R@1 0.14 against 0.64 after 30 epochs, measured) and stays at chance on the test places.
   init_unknown_from_known: true
+  # Per-epoch validation on the held-out split of the training queries (cbev/train/validation.py): log.csv
+  # columns val_r1 (both stages) and val_median_m (stage 2). Stage 2 scores a fixed subset of val_queries
+  # validation queries against a fixed set of val_queries training-area aerials; stage 1 all of them.
+  validate: true
+  val_queries: 64
   # The paper: batch 128 / 18, 40 / 20 epochs, lr 1e-3 / 1e-4, temperature 0.01 in both stages.
   # From scratch on the synthetic world, stage 1 collapses to a constant embedding at temperature 0.01
   # (measured); 0.05 learns. Stage 2 learns at 0.01.

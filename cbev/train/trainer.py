@@ -2,7 +2,9 @@
 
 `train(stage, ...)` is what `cbev train` (and so the Snakemake rules) call. Outputs in `out_dir`:
 checkpoints/last.pt (rolling, atomic, everything a resumed run needs), log.csv (one row per epoch:
-loss, lr, in-batch R@1, seconds) and model.pt (final weights with the model config).
+loss, lr, in-batch R@1, seconds of training and of data loading, the validation metrics of
+cbev.train.validation and the seconds they took) and model.pt (the last epoch's weights with the model
+config; nothing is selected on the validation numbers).
 """
 from __future__ import annotations
 
@@ -26,6 +28,7 @@ from cbev.train.job_identity import job_digest
 from cbev.train.losses import in_batch_recall_at_1, similarity_logits
 from cbev.train.sampler import HardNegativeBatchSampler
 from cbev.train.schedule import cosine_with_warmup
+from cbev.train.validation import Validator, not_measured, preserved_rng
 
 
 class UnreadableCheckpoint(Exception):
@@ -231,6 +234,11 @@ def train(stage: str, config: dict, prepared: str | Path, benchmark: str, orient
     elif init_model is not None:
         _load_init(net, init_model, stage, device)
     autocast = (torch.autocast("cuda", dtype=torch.bfloat16) if device.type == "cuda" else nullcontext())
+    # Validation runs on rank 0 (the other ranks receive its numbers) and draws no training randomness.
+    validate = bool(config["train"]["validate"])
+    validator = (Validator.build(stage, data, benchmark, orientation, aerial_array,
+                                 int(config["train"]["val_queries"]), seed, device)
+                 if validate and dist_utils.is_main() else None)
     every = int(tcfg["mining_every"])
 
     # Random batches for the first `random_epochs`: negatives mined on random weights are mostly
@@ -279,19 +287,28 @@ def train(stage: str, config: dict, prepared: str | Path, benchmark: str, orient
                                 extra={"epoch": epoch, "batch": i + 1, "history": history,
                                        "losses": losses, "recalls": recalls, "config_hash": run_hash})
             fetched = time.time()
+        seconds, t_val = round(time.time() - t0, 3), time.time()
+        val = not_measured(stage)
+        if validator is not None:
+            with preserved_rng(device):
+                val = validator(net)
+        if validate:
+            val = dist_utils.broadcast_from_main(val)
         history = history + [{"epoch": epoch + 1, "loss": float(np.mean(losses)) if losses else float("nan"),
                               "lr": optimizer.param_groups[0]["lr"],
                               "in_batch_r1": float(np.mean(recalls)) if recalls else float("nan"),
-                              "seconds": round(time.time() - t0, 3),
-                              "data_seconds": round(data_seconds, 3)}]
+                              "seconds": seconds, "data_seconds": round(data_seconds, 3), **val,
+                              "val_seconds": round(time.time() - t_val, 3)}]
         start_batch = 0
         if dist_utils.is_main():
             save_checkpoint(ckpt_dir / "last.pt", model=net, optimizer=optimizer, scheduler=scheduler,
                             sampler=sampler.state_dict(position=0), epoch=epoch + 1, step=0,
                             extra={"epoch": epoch + 1, "batch": 0, "history": history,
                                    "config_hash": run_hash})
+            shown = "".join(f" {name} {history[-1][name]:.2f}" for name in val)
             print(f"{stage} epoch {epoch + 1}: loss {history[-1]['loss']:.4f} "
-                  f"in-batch R@1 {history[-1]['in_batch_r1']:.3f} ({history[-1]['seconds']:.1f} s)")
+                  f"in-batch R@1 {history[-1]['in_batch_r1']:.3f}{shown} ({history[-1]['seconds']:.1f} s"
+                  f" + validation {history[-1]['val_seconds']:.1f} s)")
     final = out_dir / "model.pt"
     if dist_utils.is_main():
         write_csv(pd.DataFrame(history), out_dir / "log.csv")

@@ -164,9 +164,16 @@ properties:
   train:
     type: object
     additionalProperties: false
-    required: [num_workers, launcher, init_unknown_from_known, stage1, stage2]
+    required: [num_workers, launcher, init_unknown_from_known, validate, val_queries, stage1, stage2]
     properties:
       num_workers: {type: integer, minimum: 0}
+      validate:
+        type: boolean
+        description: log validation metrics per epoch (val_r1, val_median_m); nothing is selected on them
+      val_queries:
+        type: integer
+        minimum: 2
+        description: stage 2's fixed validation subset, and the number of aerials each of its queries is ranked among
       init_unknown_from_known:
         type: boolean
         description: start each unknown-orientation training from the weights of its known-orientation twin
