@@ -174,7 +174,7 @@ def reference_run(training_world) -> Path:
     return run
 
 
-WALL_CLOCK_COLUMNS = ("seconds", "data_seconds")
+WALL_CLOCK_COLUMNS = ("seconds", "data_seconds", "val_seconds")
 
 
 def _log_without_seconds(path: Path) -> list[list[str]]:
