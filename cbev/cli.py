@@ -127,7 +127,7 @@ def _figure(args: argparse.Namespace, config: dict) -> None:
 
     png, pdf = make_figure(args.name, config, args.out, published=args.published, results=args.results,
                            prepared=args.prepared, stage1=args.stage1, stage2=args.stage2,
-                           benchmark=args.benchmark, orientation=args.orientation, n=args.n)
+                           benchmark=args.benchmark, orientation=args.orientation, n=args.n, logs=args.logs)
     print(f"figure {args.name}: wrote {png} and {pdf}")
 
 
@@ -250,7 +250,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-n", type=int, default=4)
     from cbev.report.figures import FIGURES
 
-    p = sub.add_parser("figure", parents=[common], help="draw one of the paper's figures as PNG and PDF")
+    p = sub.add_parser("figure", parents=[common],
+                       help="draw one of the paper's figures (or the training curves) as PNG and PDF")
     p.add_argument("name", choices=FIGURES)
     p.add_argument("--out", required=True, help="the PNG path (figures/<name>.png); the PDF goes beside it")
     p.add_argument("--published", default=None, help="published numbers (summary_bars; default results/published.csv)")
@@ -262,6 +263,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--benchmark", default="same", help="test benchmark of the model figures")
     p.add_argument("--orientation", default="unknown", choices=["known", "unknown"])
     p.add_argument("-n", type=int, default=None, help="queries shown (default: 4 reranking rows, 6 pose maps)")
+    p.add_argument("--logs", nargs="*", default=[], metavar="LOG_CSV",
+                   help="the trainings' log.csv files (training_curves; results/models/<setting>/<orientation>/"
+                        "<stage>/<variant>/seed<N>/log.csv)")
     p = sub.add_parser("compare", parents=[common],
                        help="our results against the expected or the paper's numbers (exit 1 unless all PASS)")
     p.add_argument("--results", nargs="+", default=[], help="result CSVs (results/data/table*.csv)")

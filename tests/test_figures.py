@@ -22,6 +22,7 @@ from cbev.report.figures.bev_illustration import pca3
 from cbev.report.figures.dataset_maps import draw_dataset_maps, query_roles
 from cbev.report.figures.inference import bev_stages, pose_examples, rerank_examples
 from cbev.report.figures.summary_bars import draw_summary_bars, measured_r1, published_r1
+from cbev.report.figures.training_curves import draw_training_curves, read_training_logs
 from cbev.report.published import load_published
 from cbev.report.results import RESULT_COLUMNS
 from cbev.train.trainer import build_model, embed
@@ -198,7 +199,64 @@ def test_cli_figure_command(tmp_path, tiny):
     # A model figure without its model is reported as bad input (exit status 2), nothing written.
     assert main(["figure", "pose_maps", "--prepared", str(tiny["vigor"]), "--out", str(tmp_path / "p.png")]) == 2
     assert not (tmp_path / "p.png").exists()
-    assert set(FIGURES) == {"summary_bars", "reranking_examples", "pose_maps", "bev_illustration", "dataset_maps"}
+    assert set(FIGURES) == {"summary_bars", "reranking_examples", "pose_maps", "bev_illustration", "dataset_maps",
+                            "training_curves"}
+
+
+# --------------------------------------------------------------------------------- training_curves
+def write_log(root: Path, train: str, orientation: str, stage: str, variant: str, seed: int = 0,
+              epochs: int = 4, validated: bool = True) -> Path:
+    """A log.csv as the trainer writes it, at the workflow's path under `root`."""
+    epoch = np.arange(1, epochs + 1)
+    log = {"epoch": epoch, "loss": 5.0 / epoch, "lr": 1e-3, "in_batch_r1": 0.1 * epoch, "seconds": 1.0,
+           "data_seconds": 0.1, "val_r1": 2.0 * epoch if validated else np.nan}
+    if stage == "stage2":
+        log["val_median_m"] = 15.0 - epoch if validated else np.nan
+    path = root / train / orientation / stage / variant / f"seed{seed}" / "log.csv"
+    write_csv(pd.DataFrame({**log, "val_seconds": 0.2}), path)
+    return path
+
+
+def test_training_curves(tmp_path, config):
+    root = tmp_path / "results" / "models"
+    logs = [write_log(root, "vigor-same", o, st, "default") for o in ("known", "unknown") for st in ("stage1", "stage2")]
+    logs += [write_log(root, "vigor-same", "known", "stage2", "stride8"),
+             write_log(root, "vigor-same", "known", "stage2", "default", seed=1),
+             write_log(root, "cvact-val", "known", "stage1", "metric19", validated=False),
+             write_log(root, "cvact-val", "known", "stage2", "default", epochs=1)]
+    frame = read_training_logs(logs)
+    assert len(frame) == 8 * 4 - 3
+    one = frame[(frame["train"] == "vigor-same") & (frame["stage"] == "stage2") & (frame["variant"] == "stride8")]
+    assert one["val_median_m"].tolist() == [14.0, 13.0, 12.0, 11.0] and set(one["seed"]) == {0}
+    assert frame[frame["stage"] == "stage1"]["val_median_m"].isna().all()  # stage 1 logs no pose
+    png, pdf = build_twice(tmp_path, "training_curves", config, logs=logs)
+    check_outputs(png, pdf, (600, 600))
+    fig = draw_training_curves(frame)
+    # 5 rows (stage 1 loss and R@1, stage 2 loss, R@1 and median error) x 2 settings in the grid's order.
+    assert len(fig.axes) == 10 and [ax.get_title() for ax in fig.axes[:2]] == ["vigor-same", "cvact-val"]
+    labels = [t.get_text() for t in fig.legends[0].get_texts()]
+    assert labels[0] == "default, known orientation" and "stride8, known orientation" in labels
+    assert "metric19, known orientation" in labels
+    # cvact-val's stage-1 validation is not logged: its panel says so instead of drawing nothing.
+    assert [t.get_text() for t in fig.axes[3].texts] == ["not logged"]
+    assert len(fig.axes[4].lines) == 4  # vigor-same stage-2 loss: 2 orientations, stride8, a second seed
+
+
+def test_training_curves_bad_input(tmp_path, config):
+    with pytest.raises(DataError, match="layout"):
+        read_training_logs([tmp_path / "somewhere" / "log.csv"])
+    with pytest.raises(DataError, match="not found"):
+        read_training_logs([tmp_path / "vigor-same" / "known" / "stage1" / "default" / "seed0" / "log.csv"])
+    bad = tmp_path / "vigor-same" / "known" / "stage2" / "default" / "seed0" / "log.csv"
+    bad.parent.mkdir(parents=True)
+    bad.write_text("epoch,lr\n1,0.1\n")
+    with pytest.raises(DataError, match="lacks columns"):
+        read_training_logs([bad])
+    assert main(["figure", "training_curves", "--out", str(tmp_path / "t.png")]) == 2  # no --logs
+    assert not (tmp_path / "t.png").exists()
+    good = write_log(tmp_path, "vigor-same", "known", "stage1", "default")
+    assert main(["figure", "training_curves", "--logs", str(good), "--out", str(tmp_path / "t.png")]) == 0
+    check_outputs(tmp_path / "t.png", tmp_path / "t.pdf", (300, 300))
 
 
 # ------------------------------------------------------------------------------ the model figures

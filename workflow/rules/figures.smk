@@ -1,10 +1,14 @@
 # Figures of the paper (PNG + PDF each): summary bars (fig. 5), reranking examples (fig. 4), pose maps
 # (fig. 6), panorama -> BEV (fig. 3) and dataset maps (appendix). The model figures use the VIGOR
-# same-area models of the default variant.
+# same-area models of the default variant. Beside them, the run's training curves (loss and validation
+# per epoch of every training job of the grid, every seed).
 
 FIGURE_NAMES = ["summary_bars", "reranking_examples", "pose_maps", "bev_illustration", "dataset_maps"]
 FIGURE_FILES = expand("figures/{name}.{ext}", name=FIGURE_NAMES, ext=["png", "pdf"])
 FIGURE_CFG = cfg_json("seed", "device", "eval")
+TRAINING_CURVE_FILES = expand("figures/training_curves.{ext}", ext=["png", "pdf"])
+TRAINING_LOGS = [str(Path(model_path(job.train, job.orientation, job.stage, job.variant, seed)).with_name("log.csv"))
+                 for job in TRAINS.itertuples() for seed in SEEDS]
 
 # Fig. 4 and fig. 6 show unknown orientation (as in the paper), fig. 3 a north-aligned panorama, each
 # when the grid trains the VIGOR same-area models for it (else the other orientation).
@@ -44,6 +48,20 @@ rule figure_dataset_maps:
         ENV
     shell:
         "python -m cbev figure dataset_maps --prepared {params.prepared} --out {output.png} > {log} 2>&1"
+
+
+rule figure_training_curves:
+    input:
+        TRAINING_LOGS,
+    output:
+        png=report("figures/training_curves.png", caption="../report/training_curves.rst", category="Figures"),
+        pdf="figures/training_curves.pdf",
+    log:
+        "logs/figures/training_curves.log",
+    conda:
+        ENV
+    shell:
+        "python -m cbev figure training_curves --logs {input} --out {output.png} > {log} 2>&1"
 
 
 rule figure_reranking_examples:
@@ -140,3 +158,4 @@ rule paper_figures:
 localrules:
     figure_summary_bars,
     figure_dataset_maps,
+    figure_training_curves,

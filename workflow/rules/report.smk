@@ -123,6 +123,7 @@ rule figures:
     input:
         "figures/vigor_samples.png",
         FIGURE_FILES,
+        TRAINING_CURVE_FILES,
 
 
 rule tables:

@@ -1,5 +1,6 @@
-"""The paper's figures, one module per figure; each draws a matplotlib Figure from result files,
-prepared data or trained models, and `cbev.report.figures.output.save_figure` writes it as PNG and PDF.
+"""The paper's figures and the run's training curves, one module per figure; each draws a matplotlib
+Figure from result files, prepared data, trained models or training logs, and
+`cbev.report.figures.output.save_figure` writes it as PNG and PDF.
 
 | name | paper | module |
 |---|---|---|
@@ -8,6 +9,7 @@ prepared data or trained models, and `cbev.report.figures.output.save_figure` wr
 | pose_maps | fig. 6 | pose_maps.py: pose probability over the search region |
 | bev_illustration | fig. 3 | bev_illustration.py: panorama -> polar BEV -> cartesian BEV |
 | dataset_maps | appendix | dataset_maps.py: aerial and panorama locations per dataset |
+| training_curves | (ours) | training_curves.py: loss and validation metrics per epoch of every training |
 
 Importing this package loads no plotting library; the figure modules do.
 """
@@ -16,7 +18,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Sequence
 
-FIGURES = ("summary_bars", "reranking_examples", "pose_maps", "bev_illustration", "dataset_maps")
+FIGURES = ("summary_bars", "reranking_examples", "pose_maps", "bev_illustration", "dataset_maps",
+           "training_curves")
 
 
 def parse_prepared(items: Sequence[str]) -> dict[str, Path]:
@@ -31,12 +34,13 @@ def parse_prepared(items: Sequence[str]) -> dict[str, Path]:
 def make_figure(name: str, config: dict, out: str | Path, *, published: str | Path | None = None,
                 results: Sequence[str | Path] = (), prepared: Sequence[str] = (), stage1: str | Path | None = None,
                 stage2: str | Path | None = None, benchmark: str = "same", orientation: str = "unknown",
-                n: int | None = None) -> tuple[Path, Path]:
+                n: int | None = None, logs: Sequence[str | Path] = ()) -> tuple[Path, Path]:
     """Draw figure `name` and write it to `out` (.png) and the PDF beside it; returns both paths.
 
     summary_bars reads `published` (default results/published.csv) and our `results` CSVs that exist;
     dataset_maps reads the `prepared` folders; the model figures read one prepared VIGOR folder and
-    the trained models (reranking_examples: stage1 and stage2; pose_maps, bev_illustration: stage2).
+    the trained models (reranking_examples: stage1 and stage2; pose_maps, bev_illustration: stage2);
+    training_curves reads the trainings' `logs` (log.csv at the workflow's results/models/... paths).
     """
     from cbev.errors import ConfigError
     from cbev.report.figures.output import save_figure
@@ -74,6 +78,10 @@ def make_figure(name: str, config: dict, out: str | Path, *, published: str | Pa
         from cbev.report.figures.bev_illustration import bev_figure
 
         fig = bev_figure(one_prepared(), need(stage2, "--stage2"), benchmark, orientation, config)
+    elif name == "training_curves":
+        from cbev.report.figures.training_curves import draw_training_curves, read_training_logs
+
+        fig = draw_training_curves(read_training_logs(need(logs, "--logs")))
     else:
         raise ConfigError(f"unknown figure {name!r}; one of {', '.join(FIGURES)}", key="name")
     return save_figure(fig, out)
