@@ -63,7 +63,7 @@ def test_smoke_dag_end_to_end(tmp_path):
     compare = (work / "tables" / "compare.md").read_text()
     assert compare.startswith("**compare PASS")
     for figure in ("vigor_samples.png", "summary_bars.png", "reranking_examples.pdf", "pose_maps.png",
-                   "bev_illustration.png", "dataset_maps.png"):
+                   "bev_illustration.png", "dataset_maps.png", "training_curves.png"):
         assert (work / "figures" / figure).stat().st_size > 1000
 
 
