@@ -1,0 +1,31 @@
+"""`train.stageN.random_epochs`: random batches first, then the mined neighbours, for both stages."""
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from cbev.config import load_config
+from cbev.train import trainer
+from cbev.train.sampler import HardNegativeBatchSampler
+
+from conftest import SMOKE_CONFIG
+
+
+@pytest.mark.parametrize("stage, mined_source", [("stage1", "gps"), ("stage2", "embedding")])
+def test_random_epochs_come_first_then_mining(training_world, reference_run, tmp_path, monkeypatch,
+                                              stage, mined_source):
+    overlay = json.loads(json.dumps(training_world.overlay))
+    overlay["train"][stage] = {**overlay["train"][stage], "epochs": 3, "random_epochs": 2, "mining_every": 5}
+    config = load_config([SMOKE_CONFIG], overrides=overlay)
+    seen: dict[int, str] = {}
+    batches = HardNegativeBatchSampler.batches
+
+    def recording(self, epoch=None):
+        seen[self.epoch if epoch is None else int(epoch)] = self.neighbour_source  # the last call per epoch
+        return batches(self, epoch)
+
+    monkeypatch.setattr(HardNegativeBatchSampler, "batches", recording)
+    mining = reference_run / "stage1" / "model.pt" if stage == "stage2" else None
+    trainer.train(stage, config, training_world.prepared, "same", "known", tmp_path / stage, mining_model=mining)
+    assert [seen[e] for e in range(3)] == ["random", "random", mined_source]
