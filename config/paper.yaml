@@ -11,7 +11,8 @@ prepare:
     cvact: {aerial_px: 384, pano_size: [140, 768], stage2_m_per_px: 0.190}
   cross_dataset_m_per_px: 0.190
 model:
-  backbone: {name: convnext_base.fb_in22k_ft_in1k_384, pretrained: true, depths: null, dims: null}
+  backbone: {name: convnext_base.fb_in22k_ft_in1k_384, pretrained: true, depths: null, dims: null,
+             ls_init_value: null}
   stage2:
     stride: 8
     channels: {"4": 128, "8": 32, "16": 8}
@@ -25,5 +26,7 @@ model:
 train:
   num_workers: 8
   init_unknown_from_known: false   # the paper trains every setting from the ImageNet weights
-  stage1: {epochs: 40, batch_size: 128, lr: 1.0e-3, warmup_epochs: 1, mining_every: 2, temperature: 0.01}
-  stage2: {epochs: 20, batch_size: 18, lr: 1.0e-4, warmup_epochs: 1}
+  # Mining from the first epoch (GPS, then embeddings; stage 2 by the stage-1 embeddings), as the paper.
+  stage1: {epochs: 40, random_epochs: 0, batch_size: 128, lr: 1.0e-3, warmup_epochs: 1, mining_every: 2,
+           temperature: 0.01}
+  stage2: {epochs: 20, random_epochs: 0, batch_size: 18, lr: 1.0e-4, warmup_epochs: 1}

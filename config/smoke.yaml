@@ -23,5 +23,6 @@ model:
     n_theta_unknown: 8
 train:
   init_unknown_from_known: false   # keeps the smoke DAG's jobs independent (tests/test_workflow.py checks the other case)
-  stage1: {epochs: 2, batch_size: 16, checkpoint_every: 5}
-  stage2: {epochs: 2, batch_size: 4, checkpoint_every: 5}
+  # One random epoch, one mined: CI runs both paths.
+  stage1: {epochs: 2, random_epochs: 1, batch_size: 16, checkpoint_every: 5}
+  stage2: {epochs: 2, random_epochs: 1, batch_size: 4, checkpoint_every: 5}

@@ -56,7 +56,7 @@ TINY_PREPARE = {
 # smoke model and sizes, batches of 3 (3 batches an epoch) and a checkpoint after every batch.
 TRAIN_SYNTHETIC = {"vigor": {"tiles_per_side": 4, "panos_per_region": 2, "aerial_px": 64,
                              "pano_size": [32, 64]}}
-TRAIN_STAGE = {"epochs": 2, "batch_size": 3, "checkpoint_every": 1, "mining_every": 1}
+TRAIN_STAGE = {"epochs": 2, "batch_size": 3, "checkpoint_every": 1, "mining_every": 1, "random_epochs": 0}
 
 
 def cli_env() -> dict:

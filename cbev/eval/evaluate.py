@@ -14,7 +14,7 @@ import pandas as pd
 import torch
 from tqdm import tqdm
 
-from cbev.config import config_hash
+from cbev.config import config_hash, prior_temperature
 from cbev.data.dataset import ImageDataset, PreparedData, fixed_test_headings
 from cbev.eval.metrics import angle_errors, hit_rate, one_percent_k, recall_at_k, rerank_ranks, rerank_scores
 from cbev.eval.retrieval import retrieve
@@ -174,7 +174,7 @@ def evaluate(config: dict, prepared: str | Path, setting: Setting, stage1: str |
     for k in sorted(set(ecfg["ks"]) | {ecfg["k"]}):
         kk = min(k, k_max)
         for use_prior in (True, False):
-            final = rerank_scores(prior[:, :kk], bev[:, :kk], use_prior, prior_temperature=ecfg["prior_temperature"],
+            final = rerank_scores(prior[:, :kk], bev[:, :kk], use_prior, prior_temperature=prior_temperature(config),
                                   bev_temperature=1.0)
             ranks = rerank_ranks(cand[:, :kk], final, torch.as_tensor(positives), ranks1).numpy()
             default = k == ecfg["k"]

@@ -187,7 +187,7 @@ properties:
     properties:
       k: {$ref: "#/$defs/posint"}
       ks: {type: array, items: {$ref: "#/$defs/posint"}, minItems: 1}
-      prior_temperature: {type: number, exclusiveMinimum: 0}
+      prior_temperature: {type: [number, "null"], exclusiveMinimum: 0, description: "null: train.stage1.temperature"}
       rerank_chunk: {$ref: "#/$defs/posint"}
   compare:
     type: object
