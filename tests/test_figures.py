@@ -11,7 +11,7 @@ import torch
 from PIL import Image
 
 from cbev.cli import main
-from cbev.config import load_config
+from cbev.config import load_config, prior_temperature
 from cbev.data.dataset import PreparedData, fixed_test_headings, roll_heading, to_tensor
 from cbev.errors import ConfigError, DataError
 from cbev.eval.evaluate import bev_maps, load_model
@@ -292,7 +292,7 @@ def test_reranking_examples_match_brute_force(tmp_path, tiny, config):
     f_b, mask = bev_maps(m2, data, "pano", r.rows, device, headings=r.headings)
     with torch.no_grad():
         s = m2.pair_scores(f_a, f_b, mask.expand(len(r.rows), -1, -1, -1)).double()
-    prior = torch.log_softmax(sims.gather(1, order) / config["eval"]["prior_temperature"], dim=1)
+    prior = torch.log_softmax(sims.gather(1, order) / prior_temperature(config), dim=1)
     expected = s.gather(1, order) + prior
     torch.testing.assert_close(torch.as_tensor(r.final), expected, rtol=1e-4, atol=1e-3)
 
