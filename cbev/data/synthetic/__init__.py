@@ -16,9 +16,9 @@ from cbev.data.synthetic.vigor_writer import write_vigor
 
 DEFAULTS: dict = {
     "seed": 0,
-    "vigor": {"tiles_per_side": 16, "panos_per_region": 2, "aerial_px": 128, "pano_size": [128, 256]},
-    "cvusa": {"n_train": 600, "n_test": 200, "aerial_px": 128, "pano_size": [64, 352]},
-    "cvact": {"n_train": 600, "n_val": 200, "n_test": 300, "aerial_px": 128, "pano_size": [128, 256]},
+    "vigor": {"tiles_per_side": 16, "panos_per_region": 12, "aerial_px": 128, "pano_size": [128, 256]},
+    "cvusa": {"n_train": 2400, "n_test": 200, "aerial_px": 128, "pano_size": [64, 352]},
+    "cvact": {"n_train": 2400, "n_val": 200, "n_test": 300, "aerial_px": 128, "pano_size": [128, 256]},
 }
 
 
