@@ -137,7 +137,8 @@ def _train(args: argparse.Namespace, config: dict) -> None:
     from cbev.train.trainer import train
 
     path = train(args.stage, config, Path(args.prepared), args.benchmark, args.orientation, Path(args.out),
-                 aerial_array=args.aerial, mining_model=args.mining_model, init_model=args.init_model)
+                 aerial_array=args.aerial, mining_model=args.mining_model, init_model=args.init_model,
+                 pretrained_model=args.pretrained_model)
     if distributed.is_main():
         print(f"{args.stage}: wrote {path}")
     distributed.cleanup()
@@ -222,6 +223,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="aerial array to train on (default: the stage's own)")
     p.add_argument("--mining-model", default=None, help="stage-1 model.pt whose embeddings mine stage-2 negatives")
     p.add_argument("--init-model", default=None, help="model.pt of the same stage whose weights start the training")
+    p.add_argument("--pretrained-model", default=None,
+                   help="model.pt of the same stage, trained on other data, whose fitting tensors start the training")
     p = sub.add_parser("evaluate", parents=[common], help="retrieval, reranking and pose errors -> result CSV")
     p.add_argument("--prepared", required=True, help="the test dataset's prepared folder")
     p.add_argument("--benchmark", required=True)

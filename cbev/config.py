@@ -79,6 +79,19 @@ def check_consistency(config: dict, source: str = "config") -> None:
     if "temperature" in config["train"]["stage2"]:
         raise ConfigError("stage 2's temperature is model.stage2.temperature", path=source,
                           key="train.stage2.temperature")
+    pre = config["pretrain"]
+    if pre["enabled"]:
+        if config["model"]["backbone"]["pretrained"]:
+            raise ConfigError("pretrain.enabled and model.backbone.pretrained both set the initial weights",
+                              path=source, key="pretrain.enabled")
+        if pre["seed"] == config["synthetic"]["seed"]:
+            raise ConfigError("the pretraining world must differ from the benchmark world (seeds are equal)",
+                              path=source, key="pretrain.seed")
+        for stage in ("stage1", "stage2"):
+            unknown = set(pre[stage]) - set(config["train"][stage])
+            if unknown:
+                raise ConfigError(f"not a train.{stage} key: {sorted(unknown)[0]}", path=source,
+                                  key=f"pretrain.{stage}")
     s2 = config["model"]["stage2"]
     if str(s2["stride"]) not in s2["channels"]:
         raise ConfigError(f"stride {s2['stride']} has no channel count", path=source,
@@ -119,8 +132,19 @@ def config_hash(section: Any) -> str:
     return hashlib.sha256(blob.encode()).hexdigest()[:12]
 
 
-def prior_temperature(config: dict) -> float:
-    """Temperature of the stage-1 log prior: `eval.prior_temperature`, or when null the temperature
-    stage 1 was trained at (its logits are calibrated at that scale; a second knob could disagree)."""
+def prior_temperature(config: dict, stage1_model: str | Path | None = None) -> float:
+    """Temperature of the stage-1 log prior, by `eval.prior_temperature`: a number; null, the temperature
+    stage 1 was trained at; "validation", the one fitted on the validation queries when stage 1 finished
+    (stored in its model.pt; the training temperature where it has none, e.g. no validation queries)."""
     value = config["eval"].get("prior_temperature")
-    return float(config["train"]["stage1"]["temperature"] if value is None else value)
+    trained = float(config["train"]["stage1"]["temperature"])
+    if value is None:
+        return trained
+    if value == "validation":
+        if stage1_model is None:
+            raise ConfigError("eval.prior_temperature 'validation' needs the stage-1 model", key="eval.prior_temperature")
+        import torch
+
+        fitted = torch.load(stage1_model, map_location="cpu", weights_only=True).get("prior_temperature")
+        return trained if fitted is None else float(fitted)
+    return float(value)

@@ -53,6 +53,26 @@ model:
     n_t: {vigor: 10, cvusa: 1, cvact: 1}    # translations per axis (the paper: 28 / 1 / 1)
     n_theta_unknown: 16          # rotations tested with unknown orientation (the paper: 32)
     temperature: 0.01            # pose logits = S / temperature
+    # cell: unit feature vector per cell, then the paper's global normalisation. With global alone, a window's
+    # score grows with the energy it holds: matching the positive aerial's own pooled colours with themselves
+    # finds the positive first for 13 % of the validation queries among 1,024 aerials; with cell, 100 %.
+    normalize: cell
+
+pretrain:
+  # Stand-in for the paper's ImageNet-pretrained ConvNeXt (model.backbone.pretrained): one model per stage is
+  # trained once on a VIGOR-like world of its own (world seed `seed`, synthetic.vigor with the `vigor`
+  # overrides), on that world's `benchmark` training split ("cross": its two training-style cities only, so no
+  # test city's style is seen), and every training of the stage that starts from nothing starts from its
+  # weights (those that fit: another stride's heads start fresh). Baseline and C-BEV get the same treatment.
+  # Measured (C-BEV, VIGOR same-area validation, 1,024 aerials, reranking all of them): from scratch R@1
+  # 2.6 % and 6.5 m after 30 epochs (held-out R@1 stalls after 11: the 2,337 pairs are memorised);
+  # pretrained on 2,337 pairs of another world, 10.4 % and 3.7 m; on 6,325 pairs (this world), 18.5 %, 2.4 m.
+  enabled: true
+  seed: 1
+  benchmark: cross
+  vigor: {tiles_per_side: 24}
+  stage1: {epochs: 10, random_epochs: 4}
+  stage2: {epochs: 12, random_epochs: 12}
 
 train:
   num_workers: 0
@@ -73,18 +93,26 @@ train:
   # From scratch on the synthetic world, stage 1 collapses to a constant embedding at temperature 0.01
   # (measured); 0.05 learns. Stage 2 learns at 0.01.
   # random_epochs: random batches before hard-negative mining (GPS neighbours on random weights are the
-  # query's own surroundings). Stage 2 trains on random batches throughout (measured better than mined).
-  stage1: {epochs: 10, random_epochs: 4, batch_size: 32, lr: 1.0e-3, weight_decay: 0.01, warmup_epochs: 1,
+  # query's own surroundings). Epochs are few because every training starts from the pretraining models
+  # (section pretrain): a pretrained stage 2's validation R@1 no longer rises after 5 of 8 epochs (measured).
+  # Stage 2 then mines (2 random epochs of 8 gave 10.4 % against 7.8 % with 8 random, measured).
+  stage1: {epochs: 6, random_epochs: 3, batch_size: 32, lr: 1.0e-3, weight_decay: 0.01, warmup_epochs: 1,
            mining_every: 2, label_smoothing: 0.1, temperature: 0.05, min_distance_m: 0.0,
            checkpoint_every: 20}
   # Stage 2's temperature is model.stage2.temperature (it scales the pose logits inside the score).
-  stage2: {epochs: 8, random_epochs: 8, batch_size: 32, lr: 1.0e-3, weight_decay: 0.01, warmup_epochs: 1,
+  stage2: {epochs: 5, random_epochs: 2, batch_size: 32, lr: 1.0e-3, weight_decay: 0.01, warmup_epochs: 1,
            mining_every: 2, label_smoothing: 0.1, min_distance_m: 0.0, checkpoint_every: 20}
 
 eval:
-  k: 100                  # stage-1 candidates reranked by C-BEV (the paper: 100)
+  # Stage-1 candidates reranked by C-BEV (the paper: 100, which its stage 1 almost always holds the positive
+  # within). A from-scratch VIGOR stage 1 has R@100 37 % among 1,024 aerials: k 100 capped C-BEV's R@1 at
+  # 12.0 % where k 1000 gave 18.5 % (validation, measured). Table 3 still ablates 10 / 100 / 1000.
+  k: 1000
   ks: [10, 100, 1000]     # Table 3's ablation (capped at the number of references)
-  prior_temperature: null # stage-1 log prior = log_softmax(similarity / T); null: T = train.stage1.temperature
+  # Stage-1 log prior = log_softmax(similarity / T). validation: T fitted on the validation queries when stage 1
+  # finishes (cbev/train/calibration.py); null: train.stage1.temperature; or a number. At the training
+  # temperature a VIGOR stage 1 near chance (validation R@1 0-1 %) lowered C-BEV's R@1 from 10.4 % to 7.8 %.
+  prior_temperature: validation
   rerank_chunk: 8         # queries per reranking batch
 
 compare:

@@ -23,6 +23,9 @@ model:
     n_t: {vigor: 28, cvusa: 1, cvact: 1}
     n_theta_unknown: 32
     temperature: 0.01
+    normalize: global            # both maps L2-normalised globally, as the paper states
+eval: {prior_temperature: null}   # the prior at the temperature stage 1 was trained at (the paper's 0.01)
+pretrain: {enabled: false}        # the paper's backbones start from timm's ImageNet weights
 train:
   num_workers: 8
   init_unknown_from_known: false   # the paper trains every setting from the ImageNet weights

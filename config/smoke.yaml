@@ -21,6 +21,10 @@ model:
     l_B: {vigor: 5, cvusa: 8, cvact: 8}
     n_t: {vigor: 4, cvusa: 1, cvact: 1}
     n_theta_unknown: 8
+pretrain:
+  vigor: {tiles_per_side: 6}
+  stage1: {epochs: 1, random_epochs: 1}
+  stage2: {epochs: 1, random_epochs: 1}
 train:
   init_unknown_from_known: false   # keeps the smoke DAG's jobs independent (tests/test_workflow.py checks the other case)
   # One random epoch, one mined: CI runs both paths.

@@ -54,7 +54,7 @@ def test_cli_reports_config_error_and_exits_nonzero(tmp_path):
 def test_prior_temperature_follows_stage1_unless_set():
     from cbev.config import load_config, prior_temperature
 
-    config = load_config()
-    assert config["eval"]["prior_temperature"] is None
+    config = load_config(overrides={"eval": {"prior_temperature": None}})
     assert prior_temperature(config) == config["train"]["stage1"]["temperature"]
+    assert load_config(["config/paper.yaml"])["eval"]["prior_temperature"] is None
     assert prior_temperature(load_config(overrides={"eval": {"prior_temperature": 0.2}})) == 0.2

@@ -67,9 +67,13 @@ def test_smoke_dag_end_to_end(tmp_path):
         assert (work / "figures" / figure).stat().st_size > 1000
 
 
+PRETRAIN_RULES = ("synthesize_pretrain_world", "prepare_pretrain_world", "pretrain")
+
+
 @pytest.mark.parametrize("target, allowed, forbidden", [
-    ("ablation_stride", {"synthesize", "prepare_dataset", "train", "evaluate"}, {"render_table"}),
-    ("ablation_boundary", {"synthesize", "prepare_dataset", "train", "evaluate"}, {"render_table"}),
+    ("ablation_stride", {"synthesize", "prepare_dataset", "train", "evaluate", *PRETRAIN_RULES}, {"render_table"}),
+    ("ablation_boundary", {"synthesize", "prepare_dataset", "train", "evaluate", *PRETRAIN_RULES},
+     {"render_table"}),
     ("table5", {"synthesize", "prepare_dataset", "side_lengths", "render_table", "table5"}, {"train"}),
     ("prepare", {"synthesize", "prepare_dataset", "prepare"}, {"train", "evaluate"}),
 ])

@@ -171,10 +171,11 @@ def evaluate(config: dict, prepared: str | Path, setting: Setting, stage1: str |
         vol = correlate_candidates(spectra, templates, index=cand[sl].to(match_device)) / model2.temperature
         bev[sl] = torch.logsumexp(vol.flatten(2), dim=2).cpu()
     del spectra
+    t_prior = prior_temperature(config, stage1)
     for k in sorted(set(ecfg["ks"]) | {ecfg["k"]}):
         kk = min(k, k_max)
         for use_prior in (True, False):
-            final = rerank_scores(prior[:, :kk], bev[:, :kk], use_prior, prior_temperature=prior_temperature(config),
+            final = rerank_scores(prior[:, :kk], bev[:, :kk], use_prior, prior_temperature=t_prior,
                                   bev_temperature=1.0)
             ranks = rerank_ranks(cand[:, :kk], final, torch.as_tensor(positives), ranks1).numpy()
             default = k == ecfg["k"]

@@ -4,6 +4,9 @@ Choices the paper leaves open (all config values, section `model.stage2`):
 - The encoders are timm ConvNeXt feature pyramids. The map at the target stride is the sum of every
   stage at or below stride 32, each projected by a 1x1 conv and bilinearly upsampled to the target
   stride (a light FPN), so a stride-4 or stride-8 map still sees the deep stages.
+- `normalize`: "global" L2-normalises each map as a whole (the paper's wording); "cell" first makes every
+  cell's feature vector unit length, so that every window of F_A holds the same energy and a score is the
+  mean cosine over the template's cells rather than a cosine weighted by how much energy a window holds.
 - Pose logits are S / temperature; the retrieval score is s = logsumexp(S / temperature) and the
   contrastive loss takes s as it is (the paper's temperature 0.01 applies to both stages).
 """
@@ -51,8 +54,11 @@ def global_normalize(x: torch.Tensor, mask: torch.Tensor | None = None) -> torch
 class CBEVModel(nn.Module):
     def __init__(self, backbone_cfg: dict, stride: int, channels: int, pano_stride: int,
                  pano_channels: int, depth_bins: int, l_B: int, n_t: int, n_theta: int,
-                 temperature: float) -> None:
+                 temperature: float, normalize: str = "global") -> None:
         super().__init__()
+        if normalize not in ("global", "cell"):
+            raise ValueError(f"normalize must be 'global' or 'cell', not {normalize!r}")
+        self.per_cell = normalize == "cell"
         self.aerial_encoder = StridedEncoder(backbone_cfg, stride, channels)
         self.pano_encoder = StridedEncoder(backbone_cfg, pano_stride, pano_channels)
         self.bev = BEVProjection(pano_channels, channels, depth_bins, l_B)
@@ -60,12 +66,13 @@ class CBEVModel(nn.Module):
 
     def encode_aerial(self, aerial: torch.Tensor) -> torch.Tensor:
         """F_A (B, c, l_A, l_A), globally L2-normalised."""
-        return global_normalize(self.aerial_encoder(aerial))
+        f_aerial = self.aerial_encoder(aerial)
+        return global_normalize(F.normalize(f_aerial, dim=1) if self.per_cell else f_aerial)
 
     def encode_pano(self, pano: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """F_B (B, c, l_B, l_B), globally L2-normalised over its valid cells, and the mask."""
         f_bev, mask = self.bev(self.pano_encoder(pano))
-        return global_normalize(f_bev, mask), mask
+        return global_normalize(F.normalize(f_bev, dim=1) if self.per_cell else f_bev, mask), mask
 
     def forward(self, pano: torch.Tensor, aerial: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """(F_B, its mask, F_A) of a training batch in one call: DistributedDataParallel synchronises the

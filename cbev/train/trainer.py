@@ -73,7 +73,7 @@ def build_model(stage: str, model_cfg: dict, dataset: str, orientation: str) -> 
                      pano_stride=s2["pano_stride"], pano_channels=s2["pano_channels"],
                      depth_bins=s2["depth_bins"], l_B=s2["l_B"][dataset], n_t=s2["n_t"][dataset],
                      n_theta=s2["n_theta_unknown"] if orientation == "unknown" else 1,
-                     temperature=s2["temperature"])
+                     temperature=s2["temperature"], normalize=s2.get("normalize", "global"))
 
 
 def _collate(items: list[dict]) -> dict:
@@ -115,11 +115,24 @@ class _Scorer:
         return net.pair_scores(a.float(), q.float(), mask.float())
 
 
-def _load_init(net: torch.nn.Module, path: str | Path, stage: str, device: torch.device) -> None:
-    """Copy the weights of model.pt at `path` (same stage, same architecture) into `net`."""
+def _load_init(net: torch.nn.Module, path: str | Path, stage: str, device: torch.device,
+               partial: bool = False) -> None:
+    """Copy the weights of model.pt at `path` (same stage) into `net`: all of them (same architecture), or
+    with `partial` every tensor whose name and shape fit (a pretrained model whose heads may differ, e.g.
+    another stride's); every backbone tensor must fit either way."""
     payload = torch.load(path, map_location=device, weights_only=True)
     if payload.get("stage") != stage:
         raise CbevError(f"initial weights are a {payload.get('stage')} model, this run trains {stage}", path=path)
+    if partial:
+        own = net.state_dict()
+        fits = {k: v for k, v in payload["model"].items() if k in own and own[k].shape == v.shape}
+        missing = sorted(k for k in own if ".backbone." in f".{k}" and k not in fits)
+        if missing:
+            raise CbevError(f"pretrained weights do not fit this {stage} model's backbone "
+                            f"({len(missing)} tensors, first {missing[0]})", path=path)
+        net.load_state_dict(fits, strict=False)
+        print(f"pretrained weights: {len(fits)} of {len(own)} tensors from {path}")
+        return
     try:
         net.load_state_dict(payload["model"])
     except RuntimeError as exc:
@@ -130,13 +143,15 @@ def _load_init(net: torch.nn.Module, path: str | Path, stage: str, device: torch
 def train(stage: str, config: dict, prepared: str | Path, benchmark: str, orientation: str,
           out_dir: str | Path, aerial_array: str | None = None, mining_model: str | Path | None = None,
           min_distance_m: float | None = None, threads: int | None = None,
-          init_model: str | Path | None = None) -> Path:
+          init_model: str | Path | None = None, pretrained_model: str | Path | None = None) -> Path:
     """Train one stage on `benchmark` of a prepared dataset; return the path of model.pt.
 
     Stage 2 mines its hard negatives with the stage-1 model at `mining_model` (its embeddings of
     the training queries and aerials, computed once); without one it mines by GPS. `init_model`: a
     model.pt of the same stage and architecture whose weights start the training (e.g. the known-orientation
-    model for an unknown-orientation run); resuming a checkpoint takes precedence.
+    model for an unknown-orientation run); `pretrained_model`: a model.pt of the same stage trained on other
+    data, whose fitting tensors start the training where `init_model` is not given (the synthetic stand-in for
+    the paper's ImageNet weights). Resuming a checkpoint takes precedence over both.
     """
     if stage not in ("stage1", "stage2"):
         raise ValueError(f"stage must be 'stage1' or 'stage2', not {stage!r}")
@@ -201,7 +216,8 @@ def train(stage: str, config: dict, prepared: str | Path, benchmark: str, orient
     # files and code); another is set aside (renamed), never mixed in.
     run_hash = job_digest(config, {"stage": stage, "benchmark": benchmark, "orientation": orientation,
                                    "aerial": aerial_array, "min_distance_m": min_distance_m},
-                          prepared, {"mining": mining_model, "init": init_model})
+                          prepared, {"mining": mining_model, "init": init_model,
+                                             "pretrained": pretrained_model})
     # Rank 0 decides, as it alone writes checkpoints: every rank then resumes the same one, or none.
     last = latest_checkpoint(ckpt_dir) if dist_utils.is_main() else None
     if last is not None:
@@ -233,6 +249,8 @@ def train(stage: str, config: dict, prepared: str | Path, benchmark: str, orient
         resumed_losses, resumed_recalls = state["extra"].get("losses", []), state["extra"].get("recalls", [])
     elif init_model is not None:
         _load_init(net, init_model, stage, device)
+    elif pretrained_model is not None:
+        _load_init(net, pretrained_model, stage, device, partial=True)
     autocast = (torch.autocast("cuda", dtype=torch.bfloat16) if device.type == "cuda" else nullcontext())
     # Validation runs on rank 0 (the other ranks receive its numbers) and draws no training randomness.
     validate = bool(config["train"]["validate"])
@@ -312,8 +330,18 @@ def train(stage: str, config: dict, prepared: str | Path, benchmark: str, orient
     final = out_dir / "model.pt"
     if dist_utils.is_main():
         write_csv(pd.DataFrame(history), out_dir / "log.csv")
+        calibrated = None
+        if stage == "stage1":
+            # Built here even when per-epoch validation is off: the prior's temperature needs it once.
+            calib = validator or Validator.build(stage, data, benchmark, orientation, aerial_array,
+                                                 int(config["train"]["val_queries"]), seed, device)
+            with preserved_rng(device):
+                calibrated = calib.prior_temperature(net)
+            if calibrated is not None:
+                print(f"stage1: prior temperature {calibrated:.4g} fitted on {len(calib.rows)} validation queries")
         torch_save({"model": net.state_dict(), "stage": stage, "model_config": config["model"],
-                    "dataset": dataset_name, "benchmark": benchmark, "orientation": orientation}, final)
+                    "dataset": dataset_name, "benchmark": benchmark, "orientation": orientation,
+                    "prior_temperature": calibrated}, final)
         # A finished job's checkpoint is retired: a rerun (a changed input, -R, --forcerun) trains anew.
         (ckpt_dir / "last.pt").unlink(missing_ok=True)
         if ckpt_dir.is_dir() and not any(ckpt_dir.iterdir()):

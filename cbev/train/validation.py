@@ -157,14 +157,34 @@ class Validator:
     def _encode(self, fn, array: str, rows: np.ndarray, headings: np.ndarray | None) -> list:
         return [fn(x.to(self.device)) for x in _batches(self.data.arrays[array], rows, headings)]
 
-    def _stage1(self, model: torch.nn.Module) -> dict[str, float]:
+    def _embeddings(self, model: torch.nn.Module) -> tuple[torch.Tensor, torch.Tensor]:
         from cbev.train.trainer import embed  # imported here: the trainer imports this module
 
         q = embed(model, self.data.arrays["pano"], self.rows, self.device, headings=self.headings,
                   desc="embed validation queries")
         r = embed(model, self.data.arrays[self.aerial_array], self.candidates, self.device,
                   desc="embed validation aerials")
+        return q, r
+
+    def _stage1(self, model: torch.nn.Module) -> dict[str, float]:
+        q, r = self._embeddings(model)
         return {"val_r1": recall_at_1(positive_ranks(q, r, torch.from_numpy(self.positives)))}
+
+    @torch.no_grad()
+    def prior_temperature(self, model: torch.nn.Module) -> float | None:
+        """The stage-1 prior's temperature fitted on the validation queries (cbev.train.calibration); None
+        without validation queries."""
+        if self.stage != "stage1" or len(self.rows) == 0:
+            return None
+        from cbev.train.calibration import fit_temperature
+
+        was_training = model.training
+        model.eval()
+        try:
+            q, r = self._embeddings(model)
+        finally:
+            model.train(was_training)
+        return fit_temperature(q @ r.T, torch.from_numpy(self.positives))
 
     def _stage2(self, model: torch.nn.Module) -> dict[str, float]:
         f_aerial = torch.cat([f.float() for f in self._encode(model.encode_aerial, self.aerial_array,

@@ -82,6 +82,27 @@ def init_model(wildcards):
     return model_path(wildcards.train, "known", wildcards.stage, wildcards.variant, wildcards.seed)
 
 
+PRETRAIN = f"{DATA}/pretrain"  # the pretraining world (synthetic stand-in for ImageNet weights) and its arrays
+
+
+def pretrain_config_json(stage):
+    """A pretraining job's config: the run's, with the pretraining world and pretrain.<stage>'s epochs."""
+    pre = config["pretrain"]
+    merged = deep_merge(config, {"seed": pre["seed"], "train": {stage: pre[stage]},
+                                 "datasets": {"vigor": {"root": f"{PRETRAIN}/synthetic/vigor"}},
+                                 "synthetic": {"seed": pre["seed"], "vigor": pre.get("vigor", {})}})
+    keys = ("flavour", "seed", "device", "data_dir", "datasets", "synthetic", "protocol", "model", "train",
+            "eval", "prepare")
+    return json.dumps({k: merged[k] for k in keys}, sort_keys=True, separators=(",", ":"))
+
+
+def pretrained_model(wildcards):
+    """Trainings that start neither from a twin nor from timm's weights start from the pretraining model."""
+    if not config["pretrain"]["enabled"] or init_model(wildcards):
+        return []
+    return f"results/pretrain/{wildcards.stage}/model.pt"
+
+
 def stage2_model(wildcards):
     job = EVALS[(EVALS.train == wildcards.train) & (EVALS.test == wildcards.test)
                 & (EVALS.orientation == wildcards.orientation) & (EVALS.variant == wildcards.variant)]

@@ -6,6 +6,7 @@ rule train:
         prepared=lambda wc: prepared_inputs(split_setting(wc.train)[0]),
         mining=mining_model,
         init=init_model,
+        pretrained=pretrained_model,
     output:
         model="results/models/{train}/{orientation}/{stage}/{variant}/seed{seed}/model.pt",
         log_csv="results/models/{train}/{orientation}/{stage}/{variant}/seed{seed}/log.csv",
@@ -16,6 +17,7 @@ rule train:
         aerial=lambda wc: aerial_arrays(wc.variant)[0 if wc.stage == "stage1" else 1],
         mining=lambda wc, input: f"--mining-model {input.mining}" if input.mining else "",
         init=lambda wc, input: f"--init-model {input.init}" if input.init else "",
+        pretrained=lambda wc, input: f"--pretrained-model {input.pretrained}" if input.pretrained else "",
         cfg=lambda wc: variant_config_json(wc.variant, wc.stage, wc.seed),
         launcher=config["train"]["launcher"],
     threads: 1
@@ -32,5 +34,5 @@ rule train:
     shell:
         "{params.launcher} -m cbev train {wildcards.stage} --prepared {params.prepared} "
         "--benchmark {params.benchmark} --orientation {wildcards.orientation} --out {params.out} "
-        "--aerial {params.aerial} {params.mining} {params.init} --threads {threads} --config-json {params.cfg:q} "
+        "--aerial {params.aerial} {params.mining} {params.init} {params.pretrained} --threads {threads} --config-json {params.cfg:q} "
         "> {log} 2>&1"

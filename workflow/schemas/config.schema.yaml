@@ -43,8 +43,8 @@ $defs:
       min_distance_m: {type: number, minimum: 0}
       checkpoint_every: {$ref: "#/$defs/posint"}
       random_epochs: {type: integer, minimum: 0, description: "epochs of random batches before hard-negative mining starts"}
-required: [flavour, seed, seeds, device, data_dir, datasets, synthetic, prepare, protocol, model, train, eval,
-           compare, claims]
+required: [flavour, seed, seeds, device, data_dir, datasets, synthetic, prepare, protocol, model, pretrain, train,
+           eval, compare, claims]
 properties:
   flavour: {type: string, enum: [synthetic, smoke, paper, synthetic_seeds, synthetic_large]}
   seed: {type: integer, minimum: 0}
@@ -147,7 +147,8 @@ properties:
       stage2:
         type: object
         additionalProperties: false
-        required: [stride, channels, pano_stride, pano_channels, depth_bins, l_B, n_t, n_theta_unknown, temperature]
+        required: [stride, channels, pano_stride, pano_channels, depth_bins, l_B, n_t, n_theta_unknown, temperature,
+                   normalize]
         properties:
           stride: {type: integer, enum: [4, 8, 16, 32]}
           channels:
@@ -161,6 +162,22 @@ properties:
           n_t: {$ref: "#/$defs/per_dataset_int"}
           n_theta_unknown: {$ref: "#/$defs/posint"}
           temperature: {type: number, exclusiveMinimum: 0}
+          normalize:
+            type: string
+            enum: [global, cell]
+            description: "F_A / F_B normalisation: each map as a whole (global), or each cell's vector first (cell)"
+  pretrain:
+    type: object
+    additionalProperties: false
+    required: [enabled, seed, benchmark, stage1, stage2]
+    description: the synthetic stand-in for pretrained backbone weights (one model per stage on a world of its own)
+    properties:
+      enabled: {type: boolean}
+      seed: {type: integer, minimum: 0, description: seed of the pretraining world (differ from synthetic.seed)}
+      benchmark: {type: string, enum: [same, cross]}
+      vigor: {type: object, description: "overrides of synthetic.vigor for the pretraining world"}
+      stage1: {type: object, description: "overrides of train.stage1 for the pretraining run"}
+      stage2: {type: object, description: "overrides of train.stage2 for the pretraining run"}
   train:
     type: object
     additionalProperties: false
@@ -187,7 +204,12 @@ properties:
     properties:
       k: {$ref: "#/$defs/posint"}
       ks: {type: array, items: {$ref: "#/$defs/posint"}, minItems: 1}
-      prior_temperature: {type: [number, "null"], exclusiveMinimum: 0, description: "null: train.stage1.temperature"}
+      prior_temperature:
+        oneOf:
+          - {type: number, exclusiveMinimum: 0}
+          - {type: "null"}
+          - {const: validation}
+        description: "a number; null: train.stage1.temperature; validation: fitted on the validation queries"
       rerank_chunk: {$ref: "#/$defs/posint"}
   compare:
     type: object

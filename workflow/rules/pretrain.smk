@@ -1,0 +1,73 @@
+# Pretraining: one model per stage trained on a world of its own, whose weights start every training of
+# that stage (config `pretrain`; the synthetic stand-in for the paper's ImageNet-pretrained ConvNeXt).
+
+
+rule synthesize_pretrain_world:
+    output:
+        directory(f"{PRETRAIN}/synthetic/vigor"),
+    params:
+        cfg=pretrain_config_json("stage1"),
+    log:
+        "logs/pretrain_synthesize.log",
+    benchmark:
+        "results/benchmarks/pretrain_synthesize.tsv"
+    conda:
+        ENV
+    shell:
+        "python -m cbev synth --dataset vigor --out {output} --config-json {params.cfg:q} > {log} 2>&1"
+
+
+rule prepare_pretrain_world:
+    input:
+        f"{PRETRAIN}/synthetic/vigor",
+    output:
+        queries=f"{PRETRAIN}/prepared/vigor/queries.csv",
+        references=f"{PRETRAIN}/prepared/vigor/references.csv",
+        arrays=expand(f"{PRETRAIN}/prepared/vigor/{{name}}.npy", name=ARRAY_NAMES),
+    params:
+        out=lambda wc, output: str(Path(output.queries).parent),
+        cfg=pretrain_config_json("stage1"),
+    threads: 2
+    resources:
+        mem_mb=8000,
+        runtime=240,
+    log:
+        "logs/pretrain_prepare.log",
+    benchmark:
+        "results/benchmarks/pretrain_prepare.tsv"
+    conda:
+        ENV
+    shell:
+        "python -m cbev prepare --dataset vigor --out {params.out} --threads {threads} "
+        "--config-json {params.cfg:q} > {log} 2>&1"
+
+
+rule pretrain:
+    input:
+        queries=rules.prepare_pretrain_world.output.queries,
+        rest=rules.prepare_pretrain_world.output,
+    output:
+        model="results/pretrain/{stage}/model.pt",
+        log_csv="results/pretrain/{stage}/log.csv",
+    params:
+        prepared=lambda wc, input: str(Path(input.queries).parent),
+        benchmark=config["pretrain"]["benchmark"],
+        out=lambda wc, output: str(Path(output.model).parent),
+        aerial=lambda wc: "aerial_stage1" if wc.stage == "stage1" else "aerial_stage2",
+        cfg=lambda wc: pretrain_config_json(wc.stage),
+        launcher=config["train"]["launcher"],
+    threads: 1
+    resources:
+        gpu=1,
+        mem_mb=16000,
+        runtime=1440,
+    log:
+        "logs/pretrain_{stage}.log",
+    benchmark:
+        "results/benchmarks/pretrain_{stage}.tsv"
+    conda:
+        ENV
+    shell:
+        "{params.launcher} -m cbev train {wildcards.stage} --prepared {params.prepared} "
+        "--benchmark {params.benchmark} --orientation known --out {params.out} --aerial {params.aerial} "
+        "--threads {threads} --config-json {params.cfg:q} > {log} 2>&1"
