@@ -23,8 +23,8 @@ model:
     n_theta_unknown: 8
 pretrain:
   vigor: {tiles_per_side: 6}
-  stage1: {epochs: 1, random_epochs: 1}
-  stage2: {epochs: 1, random_epochs: 1}
+  stage1: {epochs: 2, random_epochs: 1}
+  stage2: {epochs: 2, random_epochs: 1}
 train:
   init_unknown_from_known: false   # keeps the smoke DAG's jobs independent (tests/test_workflow.py checks the other case)
   # One random epoch, one mined: CI runs both paths.
