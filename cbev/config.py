@@ -142,7 +142,8 @@ def prior_temperature(config: dict, stage1_model: str | Path | None = None) -> f
         return trained
     if value == "validation":
         if stage1_model is None:
-            raise ConfigError("eval.prior_temperature 'validation' needs the stage-1 model", key="eval.prior_temperature")
+            raise ConfigError("eval.prior_temperature 'validation' needs the stage-1 model",
+                              key="eval.prior_temperature")
         import torch
 
         fitted = torch.load(stage1_model, map_location="cpu", weights_only=True).get("prior_temperature")

@@ -1,47 +1,49 @@
-"""Both stages actually learn: a short run on a synthetic VIGOR-like world beats chance by a wide margin.
+"""Both stages learn something that holds on places they never trained on.
 
-In-batch R@1 over the batches of the last epochs (batch 32 of GPS-mined hard negatives, so chance is
-1/32) must reach several times chance; an untrained or broken model stays at chance.
+A short run from scratch on a synthetic CVACT-like world (2,400 training pairs; `prepare` holds a tenth
+of the training places out, by whole spatial blocks, as the validation split) must rank the validation
+queries' aerials far above chance at the end (log.csv `val_r1`, cbev.train.validation): stage 1 among
+all training-area aerials, stage 2 among a fixed set of `train.val_queries` of them. An untrained or
+broken model stays at chance; a model that only memorises its training pairs does too, which an
+in-batch training recall would not show.
 """
 import numpy as np
 import pandas as pd
 import pytest
 
 from cbev.config import load_config
+from cbev.data.dataset import PreparedData
 from cbev.data.prepare import prepare_dataset
-from cbev.data.synthetic import write_vigor
+from cbev.data.synthetic import write_cvact
 from cbev.train.trainer import train
 
-BATCH = 32
-CHANCE = 1.0 / BATCH
+FACTOR = 10.0  # the last epoch's validation R@1 must reach this many times chance
 
 
 @pytest.fixture(scope="module")
-def prepared_vigor(tmp_path_factory):
+def prepared_cvact(tmp_path_factory):
     root = tmp_path_factory.mktemp("learn")
-    config = load_config(overrides={
-        "data_dir": str(root),
-        "synthetic": {"vigor": {"tiles_per_side": 12, "panos_per_region": 2, "aerial_px": 128,
-                                "pano_size": [128, 256]}},
-    })
-    write_vigor(root / "synthetic", config["synthetic"], seed=0)
-    prepare_dataset("vigor", config, root / "prepared" / "vigor", threads=2)
-    return config, root / "prepared" / "vigor"
+    config = load_config(overrides={"data_dir": str(root), "pretrain": {"enabled": False},
+                                    "synthetic": {"cvact": {"n_train": 2400, "n_val": 50, "n_test": 50}}})
+    write_cvact(root / "synthetic", config["synthetic"], seed=0)
+    prepare_dataset("cvact", config, root / "prepared" / "cvact", threads=2)
+    return config, root / "prepared" / "cvact"
 
 
-def _late_recall(log_csv, last: int = 5) -> float:
-    return float(pd.read_csv(log_csv)["in_batch_r1"].tail(last).mean())
-
-
-@pytest.mark.parametrize("stage, epochs, factor", [("stage1", 40, 3.0), ("stage2", 40, 3.0)])
-def test_stage_learns_above_chance(prepared_vigor, tmp_path, stage, epochs, factor):
-    config, prepared = prepared_vigor
-    config = {**config, "train": {**config["train"],
-                                  stage: {**config["train"][stage], "epochs": epochs, "batch_size": BATCH}}}
-    train(stage, config, prepared, "same", "known", tmp_path / stage)
-    log = pd.read_csv(tmp_path / stage / "log.csv")
-    first, late = float(log["in_batch_r1"].iloc[0]), _late_recall(tmp_path / stage / "log.csv")
-    print(f"{stage}: in-batch R@1 {late:.3f} over the last epochs (chance {CHANCE:.3f})")
-    assert late >= factor * CHANCE, f"{stage}: in-batch R@1 {late:.3f} after {epochs} epochs (chance {CHANCE:.3f})"
-    assert late > first and np.isfinite(log["loss"]).all()
-    assert log["loss"].iloc[-1] < log["loss"].iloc[0]
+@pytest.mark.parametrize("stage, epochs", [("stage1", 10), ("stage2", 6)])
+def test_stage_ranks_unseen_places_far_above_chance(prepared_cvact, tmp_path, stage, epochs):
+    config, prepared = prepared_cvact
+    tcfg = {**config["train"][stage], "epochs": epochs, "random_epochs": epochs}
+    train(stage, {**config, "train": {**config["train"], stage: tcfg}}, prepared, "val", "known", tmp_path)
+    data = PreparedData.open(prepared)
+    n_val = len(data.split_rows("val", "val"))
+    candidates = len(data.reference_rows("val", "train")) if stage == "stage1" else \
+        min(config["train"]["val_queries"], len(data.reference_rows("val", "train")))
+    chance = 100.0 / candidates
+    log = pd.read_csv(tmp_path / "log.csv")
+    first, last = float(log["val_r1"].iloc[0]), float(log["val_r1"].iloc[-1])
+    print(f"{stage}: validation R@1 {first:.2f} -> {last:.2f} % over {epochs} epochs ({n_val} queries, "
+          f"{candidates} aerials, chance {chance:.2f} %)")
+    assert n_val >= 100
+    assert last >= FACTOR * chance, f"{stage}: validation R@1 {last:.2f} % (chance {chance:.2f} %)"
+    assert last > first and np.isfinite(log["loss"]).all()

@@ -216,8 +216,7 @@ def train(stage: str, config: dict, prepared: str | Path, benchmark: str, orient
     # files and code); another is set aside (renamed), never mixed in.
     run_hash = job_digest(config, {"stage": stage, "benchmark": benchmark, "orientation": orientation,
                                    "aerial": aerial_array, "min_distance_m": min_distance_m},
-                          prepared, {"mining": mining_model, "init": init_model,
-                                             "pretrained": pretrained_model})
+                          prepared, {"mining": mining_model, "init": init_model, "pretrained": pretrained_model})
     # Rank 0 decides, as it alone writes checkpoints: every rank then resumes the same one, or none.
     last = latest_checkpoint(ckpt_dir) if dist_utils.is_main() else None
     if last is not None:
