@@ -46,7 +46,7 @@ $defs:
 required: [flavour, seed, seeds, device, data_dir, datasets, synthetic, prepare, protocol, model, pretrain, train,
            eval, compare, claims]
 properties:
-  flavour: {type: string, enum: [synthetic, smoke, paper, synthetic_seeds, synthetic_large]}
+  flavour: {type: string, enum: [synthetic, smoke, paper, synthetic_seeds]}
   seed: {type: integer, minimum: 0}
   seeds: {type: array, items: {type: integer, minimum: 0}, minItems: 1, uniqueItems: true}
   device: {type: string, enum: [auto, cpu, cuda]}
