@@ -30,7 +30,8 @@ def test_the_prior_temperature_comes_from_the_stage1_model_when_configured(tmp_p
     torch.save({"model": {}, "stage": "stage1", "prior_temperature": None}, none)
     assert prior_temperature(config, fitted) == 0.37
     assert prior_temperature(config, none) == config["train"]["stage1"]["temperature"]
-    assert prior_temperature(load_config(), fitted) == load_config()["train"]["stage1"]["temperature"]
+    trained = load_config(overrides={"eval": {"prior_temperature": None}})
+    assert prior_temperature(trained, fitted) == trained["train"]["stage1"]["temperature"]
 
 
 def test_an_unknown_prior_temperature_is_a_config_error():
