@@ -16,7 +16,6 @@ from cbev.data.dataset import PreparedData, fixed_test_headings, roll_heading, t
 from cbev.errors import ConfigError, DataError
 from cbev.eval.evaluate import bev_maps, load_model
 from cbev.io import torch_save, write_csv
-from cbev.models.cbev_model import global_normalize
 from cbev.report.figures import FIGURES, make_figure, parse_prepared
 from cbev.report.figures.bev_illustration import pca3
 from cbev.report.figures.dataset_maps import draw_dataset_maps, query_roles
@@ -292,7 +291,7 @@ def test_reranking_examples_match_brute_force(tmp_path, tiny, config):
     f_b, mask = bev_maps(m2, data, "pano", r.rows, device, headings=r.headings)
     with torch.no_grad():
         s = m2.pair_scores(f_a, f_b, mask.expand(len(r.rows), -1, -1, -1)).double()
-    prior = torch.log_softmax(sims.gather(1, order) / prior_temperature(config), dim=1)
+    prior = torch.log_softmax(sims.gather(1, order) / prior_temperature(config, tiny["stage1_unknown"]), dim=1)
     expected = s.gather(1, order) + prior
     torch.testing.assert_close(torch.as_tensor(r.final), expected, rtol=1e-4, atol=1e-3)
 
@@ -330,7 +329,7 @@ def test_bev_stages_are_the_projection(tiny, config):
         f_norm, _ = model.encode_pano(x)
     torch.testing.assert_close(s.f_bev, f_bev[0])
     torch.testing.assert_close(s.mask, mask[0, 0])
-    torch.testing.assert_close(global_normalize(s.f_bev[None], s.mask[None, None])[0], f_norm[0])
+    torch.testing.assert_close(model.normalize_bev(s.f_bev[None], s.mask[None, None])[0], f_norm[0])
     s2 = config["model"]["stage2"]
     c, d, w = s.polar.shape
     assert (d, w) == (s2["depth_bins"], PANO_HW[1] // s2["pano_stride"])

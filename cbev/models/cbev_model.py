@@ -72,7 +72,11 @@ class CBEVModel(nn.Module):
     def encode_pano(self, pano: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """F_B (B, c, l_B, l_B), globally L2-normalised over its valid cells, and the mask."""
         f_bev, mask = self.bev(self.pano_encoder(pano))
-        return global_normalize(F.normalize(f_bev, dim=1) if self.per_cell else f_bev, mask), mask
+        return self.normalize_bev(f_bev, mask), mask
+
+    def normalize_bev(self, f_bev: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """The `normalize` rule applied to a raw BEV map (B, c, l_B, l_B) and its mask."""
+        return global_normalize(F.normalize(f_bev, dim=1) if self.per_cell else f_bev, mask)
 
     def forward(self, pano: torch.Tensor, aerial: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """(F_B, its mask, F_A) of a training batch in one call: DistributedDataParallel synchronises the
