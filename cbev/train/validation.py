@@ -62,6 +62,17 @@ def preserved_rng(device: torch.device) -> Iterator[None]:
         random.setstate(python_state)
 
 
+@contextlib.contextmanager
+def _eval_mode(model: torch.nn.Module) -> Iterator[None]:
+    """The body with `model` in eval mode; the model is left in the mode it was in."""
+    was_training = model.training
+    model.eval()
+    try:
+        yield
+    finally:
+        model.train(was_training)
+
+
 def positive_ranks(queries: torch.Tensor, references: torch.Tensor, positives: torch.Tensor,
                    chunk: int = 1024) -> torch.Tensor:
     """Number of references strictly more similar (inner product) than each query's positive: (Q,) int64.
@@ -147,12 +158,8 @@ class Validator:
         is left in the mode it was in."""
         if len(self.rows) == 0:
             return not_measured(self.stage)
-        was_training = model.training
-        model.eval()
-        try:
+        with _eval_mode(model):
             return self._stage1(model) if self.stage == "stage1" else self._stage2(model)
-        finally:
-            model.train(was_training)
 
     def _encode(self, fn, array: str, rows: np.ndarray, headings: np.ndarray | None) -> list:
         return [fn(x.to(self.device)) for x in _batches(self.data.arrays[array], rows, headings)]
@@ -178,12 +185,8 @@ class Validator:
             return None
         from cbev.train.calibration import fit_temperature
 
-        was_training = model.training
-        model.eval()
-        try:
+        with _eval_mode(model):
             q, r = self._embeddings(model)
-        finally:
-            model.train(was_training)
         return fit_temperature(q @ r.T, torch.from_numpy(self.positives))
 
     def _stage2(self, model: torch.nn.Module) -> dict[str, float]:
