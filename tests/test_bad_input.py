@@ -309,6 +309,8 @@ CONFIG_CASES = {
                       "[model.stage2.n_t.vigor]", "n_t = 20 > l_A - l_B + 1 = 10 (l_A = 16, l_B = 7)"),
     "l_B-above-l_A": ("model:\n  stage2:\n    stride: 16\n", "[model.stage2.l_B.vigor]",
                       "l_B = 7 exceeds l_A = 4"),
+    "launcher-with-shell": ("train:\n  launcher: 'torchrun ; touch PWNED'\n", "[train.launcher]",
+                            "does not match"),
     "stride-without-channels": ("model:\n  stage2:\n    stride: 32\n    l_B: {vigor: 2, cvusa: 2, cvact: 2}\n"
                                 "    n_t: {vigor: 1, cvusa: 1, cvact: 1}\n",
                                 "[model.stage2.channels]", "stride 32 has no channel count"),

@@ -67,6 +67,26 @@ def test_smoke_dag_end_to_end(tmp_path):
         assert (work / "figures" / figure).stat().st_size > 1000
 
 
+ODD_NAME = "run data (2021) $(touch PWNED)"
+
+
+def test_paths_with_spaces_parentheses_and_command_substitution(tiny_datasets, tmp_path):
+    """A data_dir and a dataset root with a space, parentheses and `$(...)` reach every job intact
+    (each interpolated path is shell-quoted): a real prepare job and the sample figure run."""
+    work = _clean_copy(tmp_path / "repo")
+    root = tmp_path / f"VIGOR {ODD_NAME}"
+    shutil.copytree(tiny_datasets / "vigor", root)
+    data_dir = tmp_path / ODD_NAME
+    overlay = tmp_path / "odd.yaml"
+    overlay.write_text(f"data_dir: '{data_dir}'\ndatasets:\n  vigor: {{root: '{root}', labels: corrected}}\n")
+    targets = [f"{data_dir}/prepared/vigor/references.csv", "figures/vigor_samples.png"]
+    proc = _snakemake(["-j1", *targets, "--configfile", "config/smoke.yaml", str(overlay)], work, timeout=600)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    assert (data_dir / "prepared" / "vigor" / "pano.npy").stat().st_size > 0
+    assert (work / "figures" / "vigor_samples.png").stat().st_size > 1000
+    assert not list(tmp_path.rglob("PWNED")), "a path's $(...) was executed by the shell"
+
+
 PRETRAIN_RULES = ("synthesize_pretrain_world", "prepare_pretrain_world", "pretrain")
 
 

@@ -27,7 +27,7 @@ rule bench_runtime:
         ENV
     shell:
         "python benchmarks/bench_runtime.py --device {params.device} --threads {threads} {params.quick} "
-        "--out-dir {params.out} > {log} 2>&1"
+        "--out-dir {params.out:q} > {log:q} 2>&1"
 
 
 rule bench_table:
@@ -44,8 +44,8 @@ rule bench_table:
     conda:
         ENV
     shell:
-        "python benchmarks/bench_runtime.py --from-csv {params.results} --rule-benchmarks {params.rule_benchmarks} "
-        "--markdown {output} > {log} 2>&1"
+        "python benchmarks/bench_runtime.py --from-csv {params.results:q} --rule-benchmarks {params.rule_benchmarks:q} "
+        "--markdown {output:q} > {log:q} 2>&1"
 
 
 rule bench:

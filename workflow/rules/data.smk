@@ -13,8 +13,8 @@ rule synthesize:
     conda:
         ENV
     shell:
-        "python -m cbev synth --dataset {wildcards.dataset} --out {output} "
-        "--config-json {params.cfg:q} 2>&1 | tee {log}"
+        "python -m cbev synth --dataset {wildcards.dataset} --out {output:q} "
+        "--config-json {params.cfg:q} 2>&1 | tee {log:q}"
 
 
 rule prepare_dataset:
@@ -39,8 +39,8 @@ rule prepare_dataset:
     conda:
         ENV
     shell:
-        "python -m cbev prepare --dataset {wildcards.dataset} --out {params.out} "
-        "--threads {threads} --config-json {params.cfg:q} 2>&1 | tee {log}"
+        "python -m cbev prepare --dataset {wildcards.dataset} --out {params.out:q} "
+        "--threads {threads} --config-json {params.cfg:q} 2>&1 | tee {log:q}"
 
 
 rule prepare:

@@ -14,7 +14,7 @@ rule evaluate:
         labels=lambda wc: result_labels(wc.train, wc.test),
         aerial=lambda wc: aerial_arrays(wc.variant),
         variant=lambda wc: "" if wc.variant == "default" else wc.variant,
-        stage2=lambda wc, input: f"--stage2 {input.stage2}" if input.stage2 else "",
+        stage2=lambda wc, input: f"--stage2 {shlex.quote(input.stage2)}" if input.stage2 else "",
         cfg=lambda wc: variant_config_json(wc.variant, "stage2", wc.seed),
     threads: 1
     resources:
@@ -28,11 +28,11 @@ rule evaluate:
     conda:
         ENV
     shell:
-        "python -m cbev evaluate --prepared {params.prepared} --benchmark {params.benchmark} "
-        "--orientation {wildcards.orientation} --stage1 {input.stage1} {params.stage2} "
+        "python -m cbev evaluate --prepared {params.prepared:q} --benchmark {params.benchmark} "
+        "--orientation {wildcards.orientation} --stage1 {input.stage1:q} {params.stage2} "
         "--variant={params.variant} {params.labels} --aerial-stage1 {params.aerial[0]} "
         "--aerial-stage2 {params.aerial[1]} --threads {threads} --config-json {params.cfg:q} "
-        "--out {output} > {log} 2>&1"
+        "--out {output:q} > {log:q} 2>&1"
 
 
 rule collect_table:
@@ -47,4 +47,4 @@ rule collect_table:
     conda:
         ENV
     shell:
-        "python -m cbev collect {input} --out {output} > {log} 2>&1"
+        "python -m cbev collect {input:q} --out {output:q} > {log:q} 2>&1"

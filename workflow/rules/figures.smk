@@ -30,8 +30,8 @@ rule figure_summary_bars:
     conda:
         ENV
     shell:
-        "python -m cbev figure summary_bars --published {input.published} --results {input.results} "
-        "--out {output.png} > {log} 2>&1"
+        "python -m cbev figure summary_bars --published {input.published:q} --results {input.results:q} "
+        "--out {output.png:q} > {log:q} 2>&1"
 
 
 rule figure_dataset_maps:
@@ -47,7 +47,7 @@ rule figure_dataset_maps:
     conda:
         ENV
     shell:
-        "python -m cbev figure dataset_maps --prepared {params.prepared} --out {output.png} > {log} 2>&1"
+        "python -m cbev figure dataset_maps --prepared {params.prepared:q} --out {output.png:q} > {log:q} 2>&1"
 
 
 rule figure_training_curves:
@@ -61,7 +61,7 @@ rule figure_training_curves:
     conda:
         ENV
     shell:
-        "python -m cbev figure training_curves --logs {input} --out {output.png} > {log} 2>&1"
+        "python -m cbev figure training_curves --logs {input:q} --out {output.png:q} > {log:q} 2>&1"
 
 
 rule figure_reranking_examples:
@@ -89,9 +89,9 @@ rule figure_reranking_examples:
     conda:
         ENV
     shell:
-        "python -m cbev figure reranking_examples --prepared {params.prepared} --benchmark same "
-        "--orientation {params.orientation} --stage1 {input.stage1} --stage2 {input.stage2} -n 4 "
-        "--threads {threads} --config-json {params.cfg:q} --out {output.png} > {log} 2>&1"
+        "python -m cbev figure reranking_examples --prepared {params.prepared:q} --benchmark same "
+        "--orientation {params.orientation} --stage1 {input.stage1:q} --stage2 {input.stage2:q} -n 4 "
+        "--threads {threads} --config-json {params.cfg:q} --out {output.png:q} > {log:q} 2>&1"
 
 
 rule figure_pose_maps:
@@ -117,9 +117,9 @@ rule figure_pose_maps:
     conda:
         ENV
     shell:
-        "python -m cbev figure pose_maps --prepared {params.prepared} --benchmark same "
-        "--orientation {params.orientation} --stage2 {input.stage2} -n 6 --threads {threads} "
-        "--config-json {params.cfg:q} --out {output.png} > {log} 2>&1"
+        "python -m cbev figure pose_maps --prepared {params.prepared:q} --benchmark same "
+        "--orientation {params.orientation} --stage2 {input.stage2:q} -n 6 --threads {threads} "
+        "--config-json {params.cfg:q} --out {output.png:q} > {log:q} 2>&1"
 
 
 rule figure_bev_illustration:
@@ -145,9 +145,9 @@ rule figure_bev_illustration:
     conda:
         ENV
     shell:
-        "python -m cbev figure bev_illustration --prepared {params.prepared} --benchmark same "
-        "--orientation {params.orientation} --stage2 {input.stage2} --threads {threads} "
-        "--config-json {params.cfg:q} --out {output.png} > {log} 2>&1"
+        "python -m cbev figure bev_illustration --prepared {params.prepared:q} --benchmark same "
+        "--orientation {params.orientation} --stage2 {input.stage2:q} --threads {threads} "
+        "--config-json {params.cfg:q} --out {output.png:q} > {log:q} 2>&1"
 
 
 rule paper_figures:

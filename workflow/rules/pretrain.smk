@@ -14,7 +14,7 @@ rule synthesize_pretrain_world:
     conda:
         ENV
     shell:
-        "python -m cbev synth --dataset vigor --out {output} --config-json {params.cfg:q} > {log} 2>&1"
+        "python -m cbev synth --dataset vigor --out {output:q} --config-json {params.cfg:q} > {log:q} 2>&1"
 
 
 rule prepare_pretrain_world:
@@ -38,8 +38,8 @@ rule prepare_pretrain_world:
     conda:
         ENV
     shell:
-        "python -m cbev prepare --dataset vigor --out {params.out} --threads {threads} "
-        "--config-json {params.cfg:q} > {log} 2>&1"
+        "python -m cbev prepare --dataset vigor --out {params.out:q} --threads {threads} "
+        "--config-json {params.cfg:q} > {log:q} 2>&1"
 
 
 rule pretrain:
@@ -68,6 +68,6 @@ rule pretrain:
     conda:
         ENV
     shell:
-        "{params.launcher} -m cbev train {wildcards.stage} --prepared {params.prepared} "
-        "--benchmark {params.benchmark} --orientation known --out {params.out} --aerial {params.aerial} "
-        "--threads {threads} --config-json {params.cfg:q} > {log} 2>&1"
+        "{params.launcher} -m cbev train {wildcards.stage} --prepared {params.prepared:q} "
+        "--benchmark {params.benchmark} --orientation known --out {params.out:q} --aerial {params.aerial} "
+        "--threads {threads} --config-json {params.cfg:q} > {log:q} 2>&1"

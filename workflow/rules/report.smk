@@ -14,8 +14,8 @@ rule side_lengths:
     conda:
         ENV
     shell:
-        "python -m cbev table5 --prepared {params.prepared} --out {output} "
-        "--config-json {params.cfg:q} > {log} 2>&1"
+        "python -m cbev table5 --prepared {params.prepared:q} --out {output:q} "
+        "--config-json {params.cfg:q} > {log:q} 2>&1"
 
 
 rule render_table:
@@ -31,8 +31,8 @@ rule render_table:
     conda:
         ENV
     shell:
-        "python -m cbev render-table {wildcards.number} --results {input.results} "
-        "--out-dir tables > {log} 2>&1"
+        "python -m cbev render-table {wildcards.number} --results {input.results:q} "
+        "--out-dir tables > {log:q} 2>&1"
 
 
 rule sample_figure:
@@ -48,8 +48,8 @@ rule sample_figure:
     conda:
         ENV
     shell:
-        "python -m cbev sample-figure --root {params.root} --out {output} "
-        "--config-json {params.cfg:q} > {log} 2>&1"
+        "python -m cbev sample-figure --root {params.root:q} --out {output:q} "
+        "--config-json {params.cfg:q} > {log:q} 2>&1"
 
 
 rule table1:
@@ -161,9 +161,9 @@ rule compare_report:
     conda:
         ENV
     shell:
-        "python -m cbev compare --results {input.results} --expected {input.reference} "
-        "--flavour {params.flavour} --out-md {output.md} --out-csv {output.csv} --exit-zero "
-        "--config-json {params.cfg:q} > {log} 2>&1"
+        "python -m cbev compare --results {input.results:q} --expected {input.reference:q} "
+        "--flavour {params.flavour} --out-md {output.md:q} --out-csv {output.csv:q} --exit-zero "
+        "--config-json {params.cfg:q} > {log:q} 2>&1"
 
 
 rule compare:
@@ -175,7 +175,7 @@ rule compare:
     conda:
         ENV
     shell:
-        "python -m cbev compare --check {input} 2>&1 | tee {log}"
+        "python -m cbev compare --check {input:q} 2>&1 | tee {log:q}"
 
 
 # `snakemake claims`: each claim of the paper (tables 1-4, 6, 7) HOLDS, FAILS or is N/A on our rows
@@ -200,8 +200,8 @@ rule claims:
     conda:
         ENV
     shell:
-        "python -m cbev claims --results {input.tables} {input.runs} --out-md {output.md} "
-        "--out-csv {output.csv} --config-json {params.cfg:q} > {log} 2>&1"
+        "python -m cbev claims --results {input.tables:q} {input.runs:q} --out-md {output.md:q} "
+        "--out-csv {output.csv:q} --config-json {params.cfg:q} > {log:q} 2>&1"
 
 
 # `snakemake update_expected`: accept the current numbers as this flavour's expected ones (review
@@ -219,5 +219,5 @@ rule update_expected:
     conda:
         ENV
     shell:
-        "python -m cbev update-expected --results {input} --flavour {params.flavour} "
-        "--out {params.out} 2>&1 | tee {log}"
+        "python -m cbev update-expected --results {input:q} --flavour {params.flavour} "
+        "--out {params.out:q} 2>&1 | tee {log:q}"

@@ -15,9 +15,9 @@ rule train:
         benchmark=lambda wc: split_setting(wc.train)[1],
         out=lambda wc, output: str(Path(output.model).parent),
         aerial=lambda wc: aerial_arrays(wc.variant)[0 if wc.stage == "stage1" else 1],
-        mining=lambda wc, input: f"--mining-model {input.mining}" if input.mining else "",
-        init=lambda wc, input: f"--init-model {input.init}" if input.init else "",
-        pretrained=lambda wc, input: f"--pretrained-model {input.pretrained}" if input.pretrained else "",
+        mining=lambda wc, input: f"--mining-model {shlex.quote(input.mining)}" if input.mining else "",
+        init=lambda wc, input: f"--init-model {shlex.quote(input.init)}" if input.init else "",
+        pretrained=lambda wc, input: f"--pretrained-model {shlex.quote(input.pretrained)}" if input.pretrained else "",
         cfg=lambda wc: variant_config_json(wc.variant, wc.stage, wc.seed),
         launcher=config["train"]["launcher"],
     threads: 1
@@ -32,7 +32,7 @@ rule train:
     conda:
         ENV
     shell:
-        "{params.launcher} -m cbev train {wildcards.stage} --prepared {params.prepared} "
-        "--benchmark {params.benchmark} --orientation {wildcards.orientation} --out {params.out} "
+        "{params.launcher} -m cbev train {wildcards.stage} --prepared {params.prepared:q} "
+        "--benchmark {params.benchmark} --orientation {wildcards.orientation} --out {params.out:q} "
         "--aerial {params.aerial} {params.mining} {params.init} {params.pretrained} --threads {threads} --config-json {params.cfg:q} "
-        "> {log} 2>&1"
+        "> {log:q} 2>&1"

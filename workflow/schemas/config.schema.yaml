@@ -194,7 +194,12 @@ properties:
       init_unknown_from_known:
         type: boolean
         description: start each unknown-orientation training from the weights of its known-orientation twin
-      launcher: {type: string, pattern: "^(python|torchrun( .*)?)$"}
+      launcher:
+        type: string
+        # Interpolated into the shell unquoted (it is a command with options): option tokens of safe
+        # characters only, so that `torchrun ; anything` or a `$(...)` cannot pass.
+        pattern: "^(python|torchrun( [A-Za-z0-9_=.:,/+-]+)*)$"
+        description: "python, or torchrun with its options (e.g. torchrun --standalone --nproc_per_node 4)"
       stage1: {$ref: "#/$defs/train_stage"}
       stage2: {$ref: "#/$defs/train_stage"}
   eval:
