@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import sys
 from pathlib import Path
 from typing import Callable
@@ -295,8 +296,18 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+class Terminated(BaseException):
+    """SIGTERM (a SLURM time-out, `kill`): unwinds like an exception so that every `finally` runs
+    and no temporary file is left behind."""
+
+
+def _terminate(signum, frame) -> None:
+    raise Terminated()
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    previous = signal.signal(signal.SIGTERM, _terminate)
     try:
         from cbev.config import load_config
 
@@ -308,6 +319,11 @@ def main(argv: list[str] | None = None) -> int:
     except CbevError as exc:
         print(f"cbev {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except Terminated:
+        print(f"cbev {args.command}: terminated (SIGTERM); partial outputs removed", file=sys.stderr)
+        return 128 + signal.SIGTERM
+    finally:
+        signal.signal(signal.SIGTERM, previous)
     return status or 0
 
 

@@ -43,8 +43,13 @@ class PreparedData:
         arrays = {}
         for name in ARRAY_NAMES:
             path = folder / f"{name}.npy"
-            if path.exists():
+            if not path.exists():
+                raise DataError("prepared array missing (rerun `snakemake prepare`)", path=path)
+            try:
                 arrays[name] = np.load(path, mmap_mode="r")
+            except (OSError, ValueError) as exc:
+                raise DataError(f"prepared array unreadable ({exc}); rerun `snakemake prepare`", path=path) from None
+        _check_shapes(folder, arrays, len(queries), len(references))
         return cls(folder, queries, references, arrays)
 
     def split_rows(self, benchmark: str, split: str) -> np.ndarray:
@@ -56,6 +61,20 @@ class PreparedData:
 
     def reference_rows(self, benchmark: str, part: str) -> np.ndarray:
         return np.flatnonzero(self.references[f"{part}_{benchmark}"].astype(bool).to_numpy())
+
+
+def _check_shapes(folder: Path, arrays: dict[str, np.ndarray], n_queries: int, n_references: int) -> None:
+    """Arrays and index tables of one preparation: one image per row, uint8 RGB, square aerials."""
+    for name, array in arrays.items():
+        rows, table = (n_queries, "queries.csv") if name == "pano" else (n_references, "references.csv")
+        square = name == "pano" or (array.ndim == 4 and array.shape[1] == array.shape[2])
+        if array.ndim != 4 or array.shape[-1] != 3 or array.dtype != np.uint8 or not square:
+            raise DataError(f"prepared array has shape {array.shape} {array.dtype}, expected "
+                            f"(n, H, W, 3) uint8{'' if name == 'pano' else ' with H = W'}; rerun `snakemake prepare`",
+                            path=folder / f"{name}.npy")
+        if array.shape[0] != rows:
+            raise DataError(f"prepared array holds {array.shape[0]} images but {table} lists {rows} rows "
+                            "(a partial or mixed preparation); rerun `snakemake prepare`", path=folder / f"{name}.npy")
 
 
 def to_tensor(image: np.ndarray) -> torch.Tensor:

@@ -1,6 +1,6 @@
 """Preprocessing: validate a dataset, carve a validation split, and write the resized image arrays.
 
-Outputs of `prepare_dataset` (all under one folder, written atomically together):
+Outputs of `prepare_dataset` (one folder, built beside the target and renamed into place as a whole):
 - queries.csv / references.csv: the dataset index plus the prepared geometry
   (metres per pixel of each array, camera pixel in the stage-1 and stage-2 aerial frames);
 - pano.npy (N_q, H, W, 3) uint8: panoramas resized to `pano_size`;
@@ -11,7 +11,6 @@ Arrays are .npy so training memory-maps them instead of decoding images every ep
 """
 from __future__ import annotations
 
-import contextlib
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,7 +23,7 @@ from tqdm import tqdm
 
 from cbev.data.index import DatasetIndex
 from cbev.errors import DataError
-from cbev.io import atomic_path, write_csv
+from cbev.io import atomic_folder, write_csv
 
 ImageFile.LOAD_TRUNCATED_IMAGES = False  # a truncated file is an error, never a grey half-image
 
@@ -174,10 +173,13 @@ def metric_geometry(references: pd.DataFrame, target_m_per_px: float, out_px: in
 
 def _run_parallel(items: list, fn: Callable[[int, object], None], threads: int, desc: str) -> None:
     """Apply fn(i, item) on a thread pool (PIL decodes and resizes without the GIL)."""
-    with ThreadPoolExecutor(max_workers=max(1, threads)) as pool:
+    pool = ThreadPoolExecutor(max_workers=max(1, threads))
+    try:
         futures = pool.map(lambda pair: fn(*pair), enumerate(items))
         for _ in tqdm(futures, total=len(items), desc=desc, unit="img", mininterval=2.0):
             pass
+    finally:  # on an error or SIGTERM, drop the queued images instead of finishing them
+        pool.shutdown(wait=True, cancel_futures=True)
 
 
 def prepare_dataset(name: str, config: dict, out_dir: str | Path, threads: int = 1) -> DatasetIndex:
@@ -226,11 +228,8 @@ def prepare_dataset(name: str, config: dict, out_dir: str | Path, threads: int =
     references["m_per_px_cross"] = metric_geometry(references, cross_mpp, s1)["m_per_px"]
     side = references["side_m"].to_numpy()
 
-    with contextlib.ExitStack() as stack:
-        tmp = {k: stack.enter_context(atomic_path(out_dir / f"{k}.npy")) for k in arrays}
-        tmp_q = stack.enter_context(atomic_path(out_dir / "queries.csv"))
-        tmp_r = stack.enter_context(atomic_path(out_dir / "references.csv"))
-        mm = {k: np.lib.format.open_memmap(tmp[k], mode="w+", dtype=np.uint8, shape=shape + (3,))
+    with atomic_folder(out_dir) as folder:
+        mm = {k: np.lib.format.open_memmap(folder / f"{k}.npy", mode="w+", dtype=np.uint8, shape=shape + (3,))
               for k, shape in arrays.items()}
 
         def panorama(i: int, p: Path) -> None:
@@ -246,8 +245,8 @@ def prepare_dataset(name: str, config: dict, out_dir: str | Path, threads: int =
         _run_parallel(aerial_paths, aerial, threads, f"{name} aerials")
         for array in mm.values():
             array.flush()
-        mm.clear()  # close the memory maps before the files are renamed into place
-        write_csv(queries, tmp_q)
-        write_csv(references, tmp_r)
+        mm.clear()  # close the memory maps before the folder is renamed into place
+        write_csv(queries, folder / "queries.csv")
+        write_csv(references, folder / "references.csv")
     return DatasetIndex(name=name, root=root, benchmarks=index.benchmarks, queries=queries,
                         references=references, skipped=index.skipped)

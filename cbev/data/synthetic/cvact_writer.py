@@ -24,6 +24,7 @@ from cbev.data.synthetic.city import IDS, PANO, SPLIT, STYLE, City, rng_for
 from cbev.data.synthetic.panorama import PanoramaSpec
 from cbev.data.synthetic.styles import canberra_style
 from cbev.errors import ConfigError
+from cbev.io import atomic_folder
 
 ZOOM = 21
 NATIVE_PX = 1200
@@ -72,7 +73,7 @@ def write_cvact(out_dir: str | Path, cfg: dict, seed: int) -> Path:
         split_of_row[split_rows[lo:hi]] = name
     lat_lon = np.zeros((total, 2))
     meta = {"generator": "cbev.data.synthetic", "seed": int(seed), "config": cfg, "suburbs": {}}
-    with files.atomic_dir(target) as root:
+    with atomic_folder(target) as root:
         k = 0
         for place, count in enumerate(split_counts(total, n_sub)):
             name, lat, lon = SUBURBS[place]

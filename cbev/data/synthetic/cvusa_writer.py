@@ -24,6 +24,7 @@ from cbev.data.synthetic.city import IDS, PANO, SPLIT, STYLE, City, rng_for
 from cbev.data.synthetic.georef import coord
 from cbev.data.synthetic.panorama import PanoramaSpec
 from cbev.data.synthetic.styles import suburb_style
+from cbev.io import atomic_folder
 
 ZOOM = 19
 NATIVE_PX = 750
@@ -61,7 +62,7 @@ def write_cvusa(out_dir: str | Path, cfg: dict, seed: int) -> Path:
     is_train[np.sort(rng_for(seed, "cvusa", 0, SPLIT).permutation(total)[:n_train]) + 1] = True
     gps = np.zeros((total, 4))
     meta = {"generator": "cbev.data.synthetic", "seed": int(seed), "config": cfg, "towns": {}}
-    with files.atomic_dir(target) as root:
+    with atomic_folder(target) as root:
         k = 0
         for place, count in zip(chosen, split_counts(total, len(chosen))):
             name, lat, lon = TOWNS[place]

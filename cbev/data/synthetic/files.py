@@ -1,42 +1,13 @@
-"""Writing a synthetic dataset: whole-folder atomic output, image encoding, ids and sampling helpers."""
+"""Writing a synthetic dataset: image encoding, ids and sampling helpers (whole-folder output: cbev.io)."""
 from __future__ import annotations
 
-import contextlib
-import os
-import shutil
-import tempfile
 from pathlib import Path
-from typing import Iterator
 
 import numpy as np
 from PIL import Image
 
 JPEG_QUALITY = 90
 _ID_ALPHABET = np.array(list("ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789-_"))
-
-
-@contextlib.contextmanager
-def atomic_dir(path: str | Path) -> Iterator[Path]:
-    """Yield an empty temporary folder beside `path`; it replaces `path` only when the block succeeds.
-
-    A dataset is thousands of files: writing them into a hidden sibling and renaming the folder at
-    the end means a reader never sees half a dataset, even after a crash.
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent))
-    try:
-        yield tmp
-        if path.exists():
-            old = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".old", dir=path.parent))
-            os.replace(path, old / path.name)
-            os.replace(tmp, path)
-            shutil.rmtree(old)
-        else:
-            os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            shutil.rmtree(tmp)
 
 
 def save_jpeg(path: Path, rgb: np.ndarray | Image.Image) -> None:

@@ -32,6 +32,7 @@ from cbev.data.synthetic.georef import Frame, coord
 from cbev.data.synthetic.panorama import MAX_RANGE_M, PanoramaSpec
 from cbev.data.synthetic.styles import VIGOR_STYLES
 from cbev.errors import ConfigError
+from cbev.io import atomic_folder
 
 # City centres (lat, lon): Chicago Loop, Midtown Manhattan, San Francisco Civic Center, Seattle downtown.
 CITIES = (("Chicago", 41.8781, -87.6298), ("NewYork", 40.7484, -73.9857),
@@ -128,7 +129,7 @@ def write_vigor(out_dir: str | Path, cfg: dict, seed: int) -> Path:
     tiles, per_region, aerial_px = cfg["tiles_per_side"], cfg["panos_per_region"], cfg["aerial_px"]
     spec = PanoramaSpec.full(*cfg["pano_size"])
     target = Path(out_dir) / "vigor"
-    with files.atomic_dir(target) as root:
+    with atomic_folder(target) as root:
         meta = {"generator": "cbev.data.synthetic", "seed": int(seed), "config": cfg, "cities": {}}
         for place, (name, lat, lon) in enumerate(CITIES):
             meta["cities"][name] = _write_city(root, name, lat, lon, place, tiles, per_region, aerial_px,
