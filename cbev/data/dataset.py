@@ -16,6 +16,7 @@ import pandas as pd
 import torch
 from torch.utils.data import Dataset
 
+from cbev.data.photometric import colour_jitter
 from cbev.data.prepare import ARRAY_NAMES
 from cbev.errors import DataError
 
@@ -99,12 +100,12 @@ class PairDataset(Dataset):
     """(panorama, positive aerial) pairs of one split, indexed by position in `rows`.
 
     mode: 'known' or 'unknown' orientation. augment: training augmentations (random k*90 rotation,
-    flips when `flip`); without it, known orientation is north-aligned and unknown orientation uses
+    flips when `flip`, a colour jitter of each view of strength `colour_jitter`); without it, known orientation is north-aligned and unknown orientation uses
     the fixed seeded test headings.
     """
 
     def __init__(self, data: PreparedData, rows: np.ndarray, aerial: str, mode: str,
-                 augment: bool, flip: bool = False, seed: int = 0) -> None:
+                 augment: bool, flip: bool = False, seed: int = 0, colour_jitter: float = 0.0) -> None:
         if mode not in ("known", "unknown"):
             raise ValueError(f"orientation mode must be 'known' or 'unknown', not {mode!r}")
         self.data, self.rows, self.mode, self.augment, self.flip = data, np.asarray(rows), mode, augment, flip
@@ -112,6 +113,7 @@ class PairDataset(Dataset):
         self.aerial = data.arrays[aerial]
         self.pos = data.queries["pos"].to_numpy()
         self.seed = seed
+        self.colour_jitter = colour_jitter
         self.epoch = 0
         width = self.pano.shape[2]
         self.headings = fixed_test_headings(len(self.rows), width, seed) if mode == "unknown" else np.zeros(len(self.rows))
@@ -141,6 +143,9 @@ class PairDataset(Dataset):
             else:
                 roll = float(rng.integers(pano.shape[1])) * 360.0 / pano.shape[1]
             heading = (roll - 90.0 * k) % 360.0
+            if self.colour_jitter > 0:  # each view its own colours, as two cameras at two times
+                pano = colour_jitter(pano, rng, self.colour_jitter)
+                aerial = colour_jitter(aerial, rng, self.colour_jitter)
         pano = roll_heading(pano, roll) if roll else pano
         return {"pano": to_tensor(pano), "aerial": to_tensor(aerial), "query": q,
                 "reference": int(self.pos[q]), "heading": torch.tensor(heading, dtype=torch.float32)}

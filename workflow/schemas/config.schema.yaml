@@ -43,6 +43,11 @@ $defs:
       min_distance_m: {type: number, minimum: 0}
       checkpoint_every: {$ref: "#/$defs/posint"}
       random_epochs: {type: integer, minimum: 0, description: "epochs of random batches before hard-negative mining starts"}
+      colour_jitter:
+        type: number
+        minimum: 0
+        maximum: 0.5
+        description: "strength s of a colour jitter drawn for each view on its own (brightness, contrast, saturation x U(1-s, 1+s), hue +-s turn); 0 off"
 required: [flavour, seed, seeds, device, data_dir, datasets, synthetic, prepare, protocol, model, pretrain, train,
            eval, compare, claims]
 properties:
