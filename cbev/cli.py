@@ -152,7 +152,8 @@ def _evaluate(args: argparse.Namespace, config: dict) -> None:
 
     setting = Setting(dataset=args.label_dataset or Path(args.prepared).name, split=args.label_split or args.benchmark,
                       benchmark=args.benchmark, orientation=args.orientation, variant=args.variant,
-                      aerial_stage1=args.aerial_stage1, aerial_stage2=args.aerial_stage2)
+                      aerial_stage1=args.aerial_stage1, aerial_stage2=args.aerial_stage2,
+                      pose_only=args.pose_only)
     rows = evaluate(config, Path(args.prepared), setting, Path(args.stage1),
                     Path(args.stage2) if args.stage2 else None)
     write_csv(rows, args.out, float_format="%.4f")
@@ -237,6 +238,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--label-split", default=None)
     p.add_argument("--aerial-stage1", default="aerial_stage1")
     p.add_argument("--aerial-stage2", default="aerial_stage2")
+    p.add_argument("--pose-only", action="store_true",
+                   help="only the pose errors on matching pairs (what Table 7 reports): no retrieval or reranking")
     p.add_argument("--out", required=True)
     p = sub.add_parser("collect", parents=[common], help="concatenate result CSVs into one")
     p.add_argument("inputs", nargs="+")

@@ -84,6 +84,12 @@ def variant_overlay(config: dict, variant: str, stage: str) -> dict:
     raise ValueError(f"unknown variant {variant!r}")
 
 
+def pose_only(variant: str) -> bool:
+    """Whether a variant's evaluation needs only the pose on matching pairs: Table 7 (mindist50) reports
+    pose errors alone, so its job skips retrieval and reranking (the costly part)."""
+    return variant == "mindist50"
+
+
 def aerial_arrays(variant: str) -> tuple[str, str]:
     """The prepared aerial arrays (stage 1, stage 2) a variant trains and tests on."""
     if variant == "metric19":

@@ -38,6 +38,7 @@ class Setting:
     variant: str = ""     # '' for the paper's default setup
     aerial_stage1: str = "aerial_stage1"
     aerial_stage2: str = "aerial_stage2"
+    pose_only: bool = False  # only the pose on matching pairs (Table 7): no retrieval, no reranking
 
 
 def load_model(path: str | Path, device: torch.device) -> torch.nn.Module:
@@ -133,6 +134,18 @@ def evaluate(config: dict, prepared: str | Path, setting: Setting, stage1: str |
         for k in RECALL_KS:
             add(method, f"r{k}", rec[k], variant)
         add(method, "r1p", rec[k1p], variant)
+
+    if setting.pose_only:
+        if stage2 is None:
+            raise ValueError("a pose-only evaluation needs a stage-2 model")
+        model2 = load_model(stage2, device)
+        f_aerial, _ = bev_maps(model2, data, setting.aerial_stage2, refs, device, desc="F_A")
+        f_bev, mask = bev_maps(model2, data, "pano", rows, device, headings=headings, desc="F_B")
+        match_device = matching_device(device, len(f_aerial), f_aerial.shape[1], f_aerial.shape[-1],
+                                       model2.l_B, model2.n_t)
+        _pose_rows(model2, data, rows, refs, positives, headings, f_aerial, f_bev, mask.to(match_device), add,
+                   max(1, ecfg["rerank_chunk"]), match_device)
+        return _finish(out, config, data_source(config, *{d for d in setting.dataset.split("->")}))
 
     model1 = load_model(stage1, device)
     q_emb = embed(model1, data.arrays["pano"], rows, device, headings=headings, desc="embed queries")

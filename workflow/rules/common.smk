@@ -9,7 +9,7 @@ from pathlib import Path
 from cbev.config import check_consistency, deep_merge, SCHEMA_PATH
 from cbev.data.layout import check_roots
 from cbev.data.prepare import ARRAY_NAMES
-from cbev.experiments import (aerial_arrays, evaluation_jobs, split_setting, table_evaluations,
+from cbev.experiments import (aerial_arrays, evaluation_jobs, pose_only, split_setting, table_evaluations,
                               training_jobs, variant_overlay)
 
 

@@ -14,6 +14,7 @@ rule evaluate:
         labels=lambda wc: result_labels(wc.train, wc.test),
         aerial=lambda wc: aerial_arrays(wc.variant),
         variant=lambda wc: "" if wc.variant == "default" else wc.variant,
+        pose_only=lambda wc: "--pose-only" if pose_only(wc.variant) else "",
         stage2=lambda wc, input: f"--stage2 {shlex.quote(input.stage2)}" if input.stage2 else "",
         cfg=lambda wc: variant_config_json(wc.variant, "stage2", wc.seed),
     threads: 1
@@ -31,7 +32,7 @@ rule evaluate:
         "python -m cbev evaluate --prepared {params.prepared:q} --benchmark {params.benchmark} "
         "--orientation {wildcards.orientation} --stage1 {input.stage1:q} {params.stage2} "
         "--variant={params.variant} {params.labels} --aerial-stage1 {params.aerial[0]} "
-        "--aerial-stage2 {params.aerial[1]} --threads {threads} --config-json {params.cfg:q} "
+        "--aerial-stage2 {params.aerial[1]} {params.pose_only} --threads {threads} --config-json {params.cfg:q} "
         "--out {output:q} > {log:q} 2>&1"
 
 
