@@ -198,6 +198,34 @@ def test_cxx_may_hold_a_command(monkeypatch):
         native_matching.build()
 
 
+def test_cxx_with_an_unbalanced_quote_falls_back(fresh_build, monkeypatch):
+    monkeypatch.setenv("CXX", "g++ '-O2")
+    assert native_matching.compiler() is None
+    with pytest.warns(RuntimeWarning, match="PyTorch path"):
+        assert not native_matching.enabled()  # auto: a warning, never a crash
+
+
+def test_a_compiler_that_writes_nothing_installs_nothing(fresh_build, monkeypatch):
+    monkeypatch.setenv("CXX", "true")  # exits 0, writes no library
+    with pytest.raises(native_matching.NativeUnavailable, match="exited 0 .* wrote no shared library"):
+        native_matching.build()
+    assert list((fresh_build / "native").iterdir()) == []
+
+
+@needs_compiler
+def test_a_cache_that_others_can_write_is_refused(fresh_build):
+    lib = native_matching.build()
+    assert native_matching.build() == lib  # the control: our own 0600 library in our 0700 folder
+    lib.chmod(0o666)
+    with pytest.raises(native_matching.NativeUnavailable, match="refusing the kernel cache .* mode 666"):
+        native_matching.build()
+    lib.chmod(0o600)
+    lib.parent.chmod(0o777)  # a folder where anyone could swap the file
+    with pytest.raises(native_matching.NativeUnavailable, match="refusing the kernel cache"):
+        native_matching.build()
+    lib.parent.chmod(0o700)
+
+
 def test_a_failing_compiler_falls_back_with_one_warning(fresh_build, monkeypatch):
     _, f_bev, mask = _maps(5, 1, 1, 2, 12, 5)
     monkeypatch.setenv("CXX", "false")  # a compiler that always fails

@@ -63,7 +63,10 @@ def compiler() -> list[str] | None:
     """The C++ compiler command the kernel is built with: $CXX (split like a shell word list), else the
     first of g++, c++, clang++ on the PATH; None when there is none (or $CXX names a missing program)."""
     if os.environ.get("CXX"):
-        cmd = shlex.split(os.environ["CXX"])
+        try:
+            cmd = shlex.split(os.environ["CXX"])
+        except ValueError:  # e.g. an unbalanced quote: no usable compiler, like a missing program
+            return None
         path = shutil.which(cmd[0]) if cmd else None
         return [path, *cmd[1:]] if path else None
     for name in ("g++", "c++", "clang++"):
@@ -95,15 +98,18 @@ def build(out_dir: Path | None = None) -> Path:
     """Compile the kernel (if not cached) and return the shared library's path; raises NativeUnavailable."""
     cxx = compiler()
     if cxx is None:
-        raise NativeUnavailable(f"no C++ compiler found (CXX = {os.environ['CXX']!r} is not a program)"
+        raise NativeUnavailable(f"no C++ compiler found (CXX = {os.environ['CXX']!r} is not a program or a word list)"
                                 if os.environ.get("CXX") else "no C++ compiler found (set CXX)")
     blob = "\0".join([SOURCE.read_text(), *cxx, _version(cxx), *_FLAGS, _cpu_key()])
     out_dir = out_dir or cache_dir()
     lib = out_dir / f"match_kernel-{hashlib.sha256(blob.encode()).hexdigest()[:16]}.so"
     if lib.exists():
+        _check_trusted(out_dir)
+        _check_trusted(lib)
         return lib
     try:
-        out_dir.mkdir(parents=True, exist_ok=True)
+        out_dir.mkdir(mode=0o700, parents=True, exist_ok=True)
+        _check_trusted(out_dir)
         fd, tmp = tempfile.mkstemp(prefix=lib.name + ".", suffix=".tmp", dir=out_dir)
         os.close(fd)
     except OSError as exc:
@@ -113,6 +119,9 @@ def build(out_dir: Path | None = None) -> Path:
         if proc.returncode != 0:
             raise NativeUnavailable(f"{' '.join(cxx)} failed on {SOURCE} (exit {proc.returncode}):\n"
                                     f"{proc.stderr[-2000:]}")
+        with open(tmp, "rb") as f:
+            if f.read(4) not in _LIBRARY_MAGIC:  # exit 0 but no shared library (an empty or foreign file)
+                raise NativeUnavailable(f"{' '.join(cxx)} exited 0 on {SOURCE} but wrote no shared library")
         os.replace(tmp, lib)  # atomic: concurrent builders each install a complete library
     except (OSError, subprocess.TimeoutExpired) as exc:
         raise NativeUnavailable(f"compiling {SOURCE} with {' '.join(cxx)} failed: {exc}") from exc
@@ -120,6 +129,18 @@ def build(out_dir: Path | None = None) -> Path:
         if os.path.exists(tmp):
             os.unlink(tmp)
     return lib
+
+
+_LIBRARY_MAGIC = (b"\x7fELF", b"\xcf\xfa\xed\xfe", b"\xce\xfa\xed\xfe")  # ELF, Mach-O 64 / 32 bit
+
+
+def _check_trusted(path: Path) -> None:
+    """Code loaded into every job must be ours: owned by this user and writable by nobody else (a shared
+    CBEV_CACHE_DIR would otherwise let another user replace the library)."""
+    st = path.stat()
+    if st.st_uid != os.getuid() or st.st_mode & 0o022:
+        raise NativeUnavailable(f"refusing the kernel cache {path}: owned by uid {st.st_uid} with mode "
+                                f"{st.st_mode & 0o777:o} (it must be yours and not group- or world-writable)")
 
 
 _P, _I64, _I = ctypes.c_void_p, ctypes.c_int64, ctypes.c_int
