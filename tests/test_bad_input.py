@@ -163,6 +163,36 @@ def cvusa_two_columns(data: Path, roots: dict) -> tuple[str, str]:
     return f"{path}:2", "expected 3 comma-separated columns (aerial, panorama, annotation), got 2"
 
 
+def cvusa_path_leaving_the_root(data: Path, roots: dict) -> tuple[str, str]:
+    path = data / "cvusa" / "splits" / "train-19zl.csv"
+    _edit_line(path, 2, lambda s: s.replace("streetview/panos/", "../../streetview/panos/", 1))
+    return f"{path}:2", "leaves the dataset root (absolute or '..')"
+
+
+def vigor_pano_id_with_a_folder(data: Path, roots: dict) -> tuple[str, str]:
+    path = _label(data, "NewYork")
+    _edit_line(path, 2, lambda s: "../" + s)
+    return f"{path}:2", "is not '<panoid>,<lat>,<lon>,.jpg'"
+
+
+def cvact_mat(content: bytes) -> Damage:
+    def damage(data: Path, roots: dict) -> tuple[str, str]:
+        path = data / "cvact" / "ACT_data.mat"
+        path.write_bytes(content)
+        return str(path), "cannot read MATLAB file"
+    return damage
+
+
+def cvact_id_with_a_folder(data: Path, roots: dict) -> tuple[str, str]:
+    path = data / "cvact" / "ACT_data.mat"
+    mat = _loadmat(path)
+    ids = mat["panoIds"].astype(object)
+    ids.flat[1] = "../" + str(ids.flat[1]).strip()
+    mat["panoIds"] = ids
+    scipy.io.savemat(path, mat)
+    return f"{path} [panoIds]", "panoIds entry 2"
+
+
 def cvact_without_val_set_all(data: Path, roots: dict) -> tuple[str, str]:
     path = data / "cvact" / "ACT_data.mat"
     mat = _loadmat(path)
@@ -229,6 +259,11 @@ CASES = [
     Case("label-bad-latitude", "vigor", bad_latitude),
     Case("label-aerial-not-in-satellite-list", "vigor", aerial_not_listed),
     Case("cvusa-row-with-two-columns", "cvusa", cvusa_two_columns),
+    Case("cvusa-path-with-dotdot", "cvusa", cvusa_path_leaving_the_root),
+    Case("vigor-pano-id-with-dotdot", "vigor", vigor_pano_id_with_a_folder),
+    Case("cvact-mat-empty", "cvact", cvact_mat(b"")),
+    Case("cvact-mat-garbage", "cvact", cvact_mat(b"MATLAB 5.0 MAT-file" + bytes(200))),
+    Case("cvact-id-with-dotdot", "cvact", cvact_id_with_a_folder),
     Case("cvact-mat-without-valSetAll", "cvact", cvact_without_val_set_all),
     Case("cvact-index-above-range", "cvact", cvact_index_out_of_range(999)),
     Case("cvact-index-zero", "cvact", cvact_index_out_of_range(0)),
@@ -388,3 +423,17 @@ def test_valid_dataset_root_passes_the_dry_run(tiny_datasets, tmp_path):
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "prepare_dataset" in proc.stdout
     assert not (tmp_path / "work").exists()
+
+
+def test_image_size_is_checked_from_the_header_before_decoding(tmp_path, monkeypatch):
+    """A wrong-size image is refused without decoding its pixels (a huge file costs nothing)."""
+    from cbev.data import prepare
+    from cbev.errors import DataError
+
+    path = tmp_path / "big.png"
+    Image.new("RGB", (640, 320)).save(path)
+    decoded = []
+    monkeypatch.setattr(Image.Image, "load", lambda self: decoded.append(self) or None)
+    with pytest.raises(DataError, match="640 x 320 px, but the dataset's first one is 64 x 32 px"):
+        prepare._open_checked(path, prepare.ImageSpec("panorama", square=False, aspect=2.0), (64, 32))
+    assert decoded == []

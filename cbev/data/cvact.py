@@ -90,6 +90,10 @@ def _pano_ids(mat: dict, path: Path) -> np.ndarray:
     empty = np.flatnonzero(ids == "")
     if empty.size:
         raise DataError(f"panoIds entry {empty[0] + 1} is empty", path=path, key="panoIds")
+    unsafe = [i for i, v in enumerate(ids) if "/" in v or "\\" in v or v.startswith(".")]
+    if unsafe:  # ids become file names under the root: none may name a folder or leave the root
+        raise DataError(f"panoIds entry {unsafe[0] + 1} ({ids[unsafe[0]]!r}) is not a plain file name",
+                        path=path, key="panoIds")
     return ids
 
 
@@ -132,8 +136,8 @@ def load_cvact(root: str | Path) -> DatasetIndex:
         raise DataError("CVACT index file not found", path=mat_path)
     try:
         mat = scipy.io.loadmat(mat_path)
-    except (ValueError, OSError, NotImplementedError) as exc:
-        raise DataError(f"cannot read MATLAB file: {exc}", path=mat_path) from None
+    except (ValueError, OSError, NotImplementedError, scipy.io.matlab.MatReadError) as exc:
+        raise DataError(f"cannot read MATLAB file: {exc or type(exc).__name__}", path=mat_path) from None
     ids = _pano_ids(mat, mat_path)
     lat, lon = _utm_latlon(mat, mat_path, len(ids))
 

@@ -35,6 +35,10 @@ def read_split(path: str | Path) -> pd.DataFrame:
         if len(cols) != N_SPLIT_COLUMNS:
             raise DataError(f"expected {N_SPLIT_COLUMNS} comma-separated columns (aerial, panorama, "
                             f"annotation), got {len(cols)}", path=path, line=line)
+        for rel in cols[:2]:
+            if rel.startswith(("/", "\\")) or ".." in rel.replace("\\", "/").split("/"):
+                raise DataError(f"image path {rel!r} leaves the dataset root (absolute or '..')", path=path,
+                                line=line)
         aerial_id, pano_id = _image_id(cols[0], path, line), _image_id(cols[1], path, line)
         if aerial_id != pano_id:
             raise DataError(f"aerial id {aerial_id} and panorama id {pano_id} differ", path=path, line=line)

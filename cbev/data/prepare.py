@@ -112,8 +112,7 @@ def _open_checked(path: Path, spec: ImageSpec, expected_size: tuple[int, int] | 
     if not path.is_file():
         raise DataError(f"{spec.kind} image not found", path=path)
     try:
-        image = Image.open(path)
-        image.load()
+        image = Image.open(path)  # reads the header only: mode and size are checked before any decoding
     except Exception as exc:  # PIL raises several types for broken files
         raise DataError(f"cannot decode {spec.kind} image ({exc})", path=path) from None
     if image.mode != "RGB":
@@ -126,6 +125,10 @@ def _open_checked(path: Path, spec: ImageSpec, expected_size: tuple[int, int] | 
     if expected_size is not None and image.size != expected_size:
         raise DataError(f"{spec.kind} image is {w} x {h} px, but the dataset's first one is "
                         f"{expected_size[0]} x {expected_size[1]} px", path=path)
+    try:
+        image.load()
+    except Exception as exc:
+        raise DataError(f"cannot decode {spec.kind} image ({exc})", path=path) from None
     return image
 
 

@@ -90,7 +90,7 @@ def _split_panorama_names(names: np.ndarray, path: Path | None,
     """(lat, lon) strings of `<panoid>,<lat>,<lon>,.jpg` names."""
     parts = [n.rsplit(",", 3) for n in names]
     for i, p in enumerate(parts):
-        if len(p) != 4 or p[3] != ".jpg" or not p[0]:
+        if len(p) != 4 or p[3] != ".jpg" or not p[0] or "/" in p[0] or "\\" in p[0] or p[0].startswith("."):
             raise DataError(f"panorama name {str(names[i])!r} is not '<panoid>,<lat>,<lon>,.jpg'",
                             path=path, line=int(lines[i]))
     arr = np.array([(p[1], p[2]) for p in parts], dtype=str).reshape(len(parts), 2)
@@ -101,8 +101,8 @@ def _split_aerial_names(names: np.ndarray, path: Path | None,
                         lines: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(lat, lon) strings of `satellite_<lat>_<lon>.png` names (any shape; lines index axis 0)."""
     flat = names.reshape(-1)
-    parts = [n[10:-4].split("_") if n.startswith("satellite_") and n.endswith(".png") else ()
-             for n in flat]
+    parts = [n[10:-4].split("_") if n.startswith("satellite_") and n.endswith(".png")
+             and "/" not in n and "\\" not in n else () for n in flat]
     for i, p in enumerate(parts):
         if len(p) != 2:
             row = np.unravel_index(i, names.shape)[0]
