@@ -3,8 +3,10 @@ that plan only what a target needs."""
 import os
 import re
 import shutil
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -85,6 +87,31 @@ def test_paths_with_spaces_parentheses_and_command_substitution(tiny_datasets, t
     assert (data_dir / "prepared" / "vigor" / "pano.npy").stat().st_size > 0
     assert (work / "figures" / "vigor_samples.png").stat().st_size > 1000
     assert not list(tmp_path.rglob("PWNED")), "a path's $(...) was executed by the shell"
+
+
+def test_after_snakemake_is_killed_unlock_and_rerun_reproduce_the_outputs(tmp_path):
+    """kill -9 of Snakemake itself (and its job) mid-run leaves its lock: the same command then refuses
+    with a hint at --unlock; after `snakemake --unlock` it finishes with the bytes of an uninterrupted run."""
+    target = ["data/prepared/cvusa/references.csv", "--configfile", "config/smoke.yaml"]
+    clean = _clean_copy(tmp_path / "clean")
+    assert _snakemake(["-j1", *target], clean, timeout=600).returncode == 0
+    work = _clean_copy(tmp_path / "killed")
+    proc = subprocess.Popen([sys.executable, "-m", "snakemake", "-j1", *target], cwd=work, env=_env(),
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    deadline = time.time() + 300
+    while not (work / "logs" / "synthesize_cvusa.log").exists():  # killed while its first job runs
+        assert proc.poll() is None and time.time() < deadline
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    refused = _snakemake(["-j1", *target], work, timeout=600)
+    assert refused.returncode != 0 and "--unlock" in refused.stdout + refused.stderr
+    assert _snakemake(["--unlock", *target], work, timeout=120).returncode == 0
+    rerun = _snakemake(["-j1", *target], work, timeout=600)
+    assert rerun.returncode == 0, rerun.stderr[-3000:]
+    for name in ("queries.csv", "references.csv", "pano.npy", "aerial_stage1.npy"):
+        path = Path("data/prepared/cvusa") / name
+        assert (work / path).read_bytes() == (clean / path).read_bytes(), name
 
 
 PRETRAIN_RULES = ("synthesize_pretrain_world", "prepare_pretrain_world", "pretrain")
