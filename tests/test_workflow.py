@@ -1,5 +1,6 @@
 """The workflow end to end: the smoke DAG from a clean copy (tables, figures, comparison), and dry runs
 that plan only what a target needs."""
+import json
 import os
 import re
 import shutil
@@ -146,3 +147,24 @@ def test_seeds_flavour_runs_every_job_once_per_seed():
     three = _planned_jobs("tables", extra=["--configfile", "config/synthetic_seeds.yaml"])
     assert three["train"] == 3 * one["train"] and three["evaluate"] == 3 * one["evaluate"]
     assert three["render_table"] == one["render_table"]  # one table each, mean ± std over the seeds
+
+
+def test_paper_evaluations_ask_for_the_memory_their_references_need(tiny_datasets, tmp_path):
+    """With config/paper.yaml, VIGOR and CVACT-Test evaluations request 64 GB (F_A plus its spectra at the
+    paper's sizes), CVUSA 16 GB; the synthetic flavour 16 GB."""
+    roots = {"vigor": {"root": str(tiny_datasets / "vigor"), "labels": "corrected"},
+             "cvusa": {"root": str(tiny_datasets / "cvusa")}, "cvact": {"root": str(tiny_datasets / "cvact")}}
+    overlay = tmp_path / "roots.yaml"
+    overlay.write_text(json.dumps({"datasets": roots, "data_dir": str(tmp_path / "work")}))
+
+    def mem(target: str, *configs: str) -> int:
+        proc = _snakemake(["-n", "--nolock", target, "--configfile", *configs], REPO_ROOT)
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        jobs = (proc.stdout + proc.stderr).split("rule evaluate:")[1]
+        return int(re.search(r"mem_mb=(\d+)", jobs).group(1))
+
+    paper = ("config/paper.yaml", str(overlay))
+    assert mem("results/eval/vigor-same/known/vigor-same/default/seed0.csv", *paper) == 64000
+    assert mem("results/eval/cvact-test/known/cvact-val/default/seed0.csv", *paper) == 64000
+    assert mem("results/eval/cvusa-main/known/cvusa-main/default/seed0.csv", *paper) == 16000
+    assert mem("results/eval/vigor-same/known/vigor-same/default/seed0.csv", str(overlay)) == 16000

@@ -65,17 +65,23 @@ def _test_set(data: PreparedData, setting: Setting, seed: int):
 @torch.no_grad()
 def bev_maps(model, data: PreparedData, array: str, rows: np.ndarray, device, headings=None,
              batch_size: int = 64, desc: str = "") -> tuple[torch.Tensor, torch.Tensor | None]:
-    """F_A of aerial rows (headings None) or (F_B, mask) of panorama rows, on the CPU."""
+    """F_A of aerial rows (headings None) or (F_B, mask) of panorama rows, on the CPU.
+
+    The maps are written into one tensor allocated at the first batch: a list of batches and its
+    concatenation would hold them twice (about 2 x 27 GB of F_A for VIGOR at the paper's sizes)."""
     loader = torch.utils.data.DataLoader(ImageDataset(data.arrays[array], rows, headings), batch_size=batch_size)
-    maps, mask = [], None
+    maps, mask, start = None, None, 0
     for x in tqdm(loader, desc=desc, leave=False):
         if headings is None:
-            maps.append(model.encode_aerial(x.to(device)).float().cpu())
+            f = model.encode_aerial(x.to(device))
         else:
             f, m = model.encode_pano(x.to(device))
-            maps.append(f.float().cpu())
             mask = m[:1].float().cpu()
-    return torch.cat(maps), mask
+        if maps is None:
+            maps = torch.empty((len(rows), *f.shape[1:]), dtype=torch.float32)
+        maps[start:start + len(f)] = f.float().cpu()
+        start += len(f)
+    return maps, mask
 
 
 def matching_device(device: torch.device, n_aerials: int, channels: int, l_A: int, l_B: int, n_t: int,

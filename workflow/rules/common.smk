@@ -103,6 +103,15 @@ def pretrained_model(wildcards):
     return f"results/pretrain/{wildcards.stage}/model.pt"
 
 
+def eval_mem_mb(wildcards):
+    """Host memory of an evaluation job. At the paper's sizes its peak is the references' F_A plus their
+    matching spectra (about 27 + 26 GB for VIGOR same-area's 90,618 aerials and CVACT-Test's 92,802, half
+    that cross-area, 3 GB for CVUSA and CVACT-Val), plus F_B and the embeddings: see the README."""
+    if config["flavour"] != "paper":
+        return 16000
+    return 64000 if wildcards.test.startswith("vigor") or wildcards.test == "cvact-test" else 16000
+
+
 def stage2_model(wildcards):
     job = EVALS[(EVALS.train == wildcards.train) & (EVALS.test == wildcards.test)
                 & (EVALS.orientation == wildcards.orientation) & (EVALS.variant == wildcards.variant)]

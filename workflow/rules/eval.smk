@@ -20,7 +20,7 @@ rule evaluate:
     threads: 1
     resources:
         gpu=1,
-        mem_mb=16000,
+        mem_mb=eval_mem_mb,
         runtime=240,
     log:
         "logs/eval/{test}_{orientation}_{train}_{variant}_seed{seed}.log",
