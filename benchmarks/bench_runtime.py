@@ -28,7 +28,7 @@ import torch  # noqa: E402
 from cbev.bench import runtime  # noqa: E402
 from cbev.io import write_text  # noqa: E402
 from cbev.malloc import keep_freed_memory  # noqa: E402
-from cbev.train.trainer import resolve_device  # noqa: E402
+from cbev.device import resolve_device  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,5 +1,8 @@
 # The paper's setting: real datasets (set the roots), the paper's image sizes (section 4.1).
 flavour: paper
+# A GPU or an error naming `device` (never a silent fall-back to weeks on the CPU); check-config accepts it
+# on a submit host without a GPU.
+device: cuda
 datasets:
   vigor: {root: /path/to/VIGOR, labels: corrected}
   cvusa: {root: /path/to/CVUSA}

@@ -22,7 +22,8 @@ from cbev.models.matching import (AerialSpectra, aerial_spectrum, correlate_cand
                                   score_volume, template_spectrum)
 from cbev.models.pose import expected_pose, position_errors_m
 from cbev.report.results import data_source, result_frame
-from cbev.train.trainer import build_model, embed, resolve_device
+from cbev.device import resolve_device
+from cbev.train.trainer import build_model, embed
 
 RECALL_KS = (1, 5, 10)
 

@@ -20,6 +20,7 @@ from torch.utils.data import DataLoader
 from tqdm import tqdm
 
 from cbev.data.dataset import ImageDataset, PairDataset, PreparedData
+from cbev.device import resolve_device
 from cbev.errors import CbevError, ConfigError
 from cbev.io import torch_save, write_csv
 from cbev.train import distributed as dist_utils
@@ -52,12 +53,6 @@ def _set_aside(path: Path, why: str) -> Path:
         target, n = path.with_name(f"{path.name}.{why}.{n}"), n + 1
     path.rename(target)
     return target
-
-
-def resolve_device(name: str) -> torch.device:
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    return torch.device(name)
 
 
 def build_model(stage: str, model_cfg: dict, dataset: str, orientation: str) -> torch.nn.Module:

@@ -66,7 +66,7 @@ class Reranking:
 
 
 def _device(config: dict) -> torch.device:
-    from cbev.train.trainer import resolve_device
+    from cbev.device import resolve_device
 
     return resolve_device(config["device"])
 
