@@ -10,7 +10,6 @@ import tempfile
 from pathlib import Path
 from typing import IO, Iterator
 
-import numpy as np
 
 
 _UMASK = os.umask(0)
@@ -111,19 +110,6 @@ def write_csv(frame, path: str | Path, float_format: str = "%.12g") -> None:
     buffer = io.StringIO()
     frame.to_csv(buffer, index=False, float_format=float_format, lineterminator="\n")
     write_text(path, buffer.getvalue())
-
-
-def save_npy(path: str | Path, array: np.ndarray) -> None:
-    with atomic_open(path, "wb") as handle:
-        np.save(handle, array, allow_pickle=False)
-
-
-def save_image(path: str | Path, image, **save_kwargs) -> None:
-    """Save a PIL image atomically; the format follows the suffix of `path`."""
-    path = Path(path)
-    fmt = {".jpg": "JPEG", ".jpeg": "JPEG", ".png": "PNG"}[path.suffix.lower()]
-    with atomic_open(path, "wb") as handle:
-        image.save(handle, format=fmt, **save_kwargs)
 
 
 def torch_save(obj, path: str | Path) -> None:

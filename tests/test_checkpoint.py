@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import torch
 
-from cbev.errors import ConfigError, DataError
+from cbev.errors import DataError
 from cbev.train.checkpoint import (checkpoint_path, latest_checkpoint, load_checkpoint,
                                    save_checkpoint)
 from cbev.train.losses import similarity_logits, symmetric_infonce
@@ -160,5 +160,5 @@ def test_schedule_warms_up_linearly_then_decays_by_cosine_to_zero():
                 for s in range(total)]
     assert seen == pytest.approx(expected, rel=1e-12)
     assert optimizer.param_groups[0]["lr"] == pytest.approx(0.0, abs=1e-15)
-    with pytest.raises(ConfigError, match="total_steps"):
+    with pytest.raises(ValueError, match="total_steps"):
         cosine_with_warmup(optimizer, 10, 10)

@@ -31,7 +31,7 @@ def test_metres_per_pixel_values() -> None:
     assert isinstance(out, np.ndarray) and out.shape == (4,)
     np.testing.assert_allclose(out, 156543.03392 * np.cos(np.radians(lat)) / 2**20, rtol=1e-14)
     np.testing.assert_allclose(geo.metres_per_pixel(lat, 21), out / 2, rtol=1e-14)
-    # DESIGN.md: VIGOR at zoom 20 has 10.1 to 11.8 cm per pixel over its latitudes.
+    # VIGOR at zoom 20 has 10.1 to 11.8 cm per pixel over its latitudes.
     assert 0.100 < out.min() and out.max() < 0.119
 
 

@@ -4,7 +4,6 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from cbev.errors import ConfigError
 from cbev.train.losses import in_batch_recall_at_1, similarity_logits, symmetric_infonce
 
 
@@ -90,9 +89,9 @@ def test_in_batch_recall_at_1_counts_strictly_higher_scores():
 
 
 def test_bad_shapes_and_values_are_rejected():
-    with pytest.raises(ConfigError, match="n, n"):
+    with pytest.raises(ValueError, match="n, n"):
         symmetric_infonce(torch.zeros(3, 4))
-    with pytest.raises(ConfigError, match="label_smoothing"):
+    with pytest.raises(ValueError, match="label_smoothing"):
         symmetric_infonce(torch.zeros(3, 3), label_smoothing=1.0)
-    with pytest.raises(ConfigError, match="temperature"):
+    with pytest.raises(ValueError, match="temperature"):
         similarity_logits(torch.ones(2, 3), torch.ones(2, 3), temperature=0.0)

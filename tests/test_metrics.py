@@ -130,22 +130,24 @@ def test_rerank_hand_values():
     prior = torch.tensor([[5.0, 4.0, 3.0]])
     bev = torch.tensor([[0.0, 0.5, 1.4]])
     lse = 5 + math.log(1 + math.exp(-1) + math.exp(-2))
-    final = rerank_scores(prior, bev, prior_temperature=1.0, bev_temperature=1.0)
+    final = rerank_scores(prior, bev, prior_temperature=1.0)
     torch.testing.assert_close(final, torch.tensor([[5 - lse, 4 - lse + 0.5, 3 - lse + 1.4]], dtype=torch.float64))
-    assert rerank(prior, bev, prior_temperature=1.0, bev_temperature=1.0).tolist() == [[0, 1, 2]]
-    assert rerank(prior, bev, use_prior=False).tolist() == [[2, 1, 0]]
-    # Temperatures: the prior at 0.01 and BEV at 0.01 scale both terms alike, which keeps this order.
-    assert rerank(prior / 100, bev / 100).tolist() == [[0, 1, 2]]
-    # A sharper prior (lower temperature) dominates the BEV term.
-    assert rerank(prior, bev * 10, prior_temperature=1.0, bev_temperature=1.0).tolist() == [[2, 1, 0]]
-    assert rerank(prior, bev * 10, prior_temperature=0.01, bev_temperature=1.0).tolist() == [[0, 1, 2]]
+    assert rerank(prior, bev, prior_temperature=1.0).tolist() == [[0, 1, 2]]
+    assert rerank(prior, bev, use_prior=False, prior_temperature=1.0).tolist() == [[2, 1, 0]]
+    # The prior's temperature: similarities / 100 at temperature 0.01 are the same prior, the same order.
+    assert rerank(prior / 100, bev, prior_temperature=0.01).tolist() == [[0, 1, 2]]
+    # A BEV term ten times stronger outweighs the prior.
+    assert rerank(prior, bev * 10, prior_temperature=1.0).tolist() == [[2, 1, 0]]
+    # ... unless the prior is sharper still (a lower temperature).
+    assert rerank(prior, bev * 10, prior_temperature=0.01).tolist() == [[0, 1, 2]]
 
 
 def test_rerank_ties_keep_stage1_order_and_prior_shift_invariance():
     prior = torch.tensor([[0.9, 0.8, 0.7, 0.6], [0.3, 0.3, 0.2, 0.1]])
     bev = torch.tensor([[1.0, 2.0, 2.0, 1.0], [0.0, 0.0, 0.0, 0.0]])
-    assert rerank(prior, bev, use_prior=False).tolist() == [[1, 2, 0, 3], [0, 1, 2, 3]]
-    assert torch.equal(rerank(prior, bev), rerank(prior + 0.25, bev))  # log-softmax drops per-query constants
+    assert rerank(prior, bev, use_prior=False, prior_temperature=0.01).tolist() == [[1, 2, 0, 3], [0, 1, 2, 3]]
+    # log-softmax drops per-query constants
+    assert torch.equal(rerank(prior, bev, prior_temperature=0.01), rerank(prior + 0.25, bev, prior_temperature=0.01))
 
 
 def test_rerank_ranks_hand_values():
@@ -166,8 +168,8 @@ def test_rerank_ranks_match_brute_force_position():
     bev = torch.randn(n_queries, k, generator=g, dtype=torch.float64)
     positives = torch.where(torch.arange(n_queries) % 5 == 0, torch.full((n_queries,), 100), candidates[:, 3])
     stage1 = torch.where(positives == 100, torch.tensor(40), torch.tensor(3))
-    final = rerank_scores(prior, bev, prior_temperature=0.5, bev_temperature=0.5)
-    order = rerank(prior, bev, prior_temperature=0.5, bev_temperature=0.5)
+    final = rerank_scores(prior, bev, prior_temperature=0.5)
+    order = rerank(prior, bev, prior_temperature=0.5)
     ranks = rerank_ranks(candidates, final, positives, stage1)
     for q in range(n_queries):
         reordered = candidates[q, order[q]].tolist()

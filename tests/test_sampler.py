@@ -195,7 +195,7 @@ def test_shards_are_contiguous_parts_of_each_batch():
               for r in range(3)]
     for i, batch in enumerate(whole):
         assert shards[0][i] + shards[1][i] + shards[2][i] == batch
-    with pytest.raises(ConfigError, match="divisible"):
+    with pytest.raises(ValueError, match="divisible"):
         HardNegativeBatchSampler(ids, 12, query_latlon=latlon).shard(0, 5)
 
 
@@ -208,7 +208,7 @@ def test_bad_settings_are_reported():
     with pytest.raises(ConfigError, match="min_distance_m"):
         HardNegativeBatchSampler(ids, 4, query_latlon=tight, min_distance_m=50.0).batches()
     other = HardNegativeBatchSampler(ids, 8, query_latlon=latlon, seed=1)
-    with pytest.raises(ConfigError, match="seed"):
+    with pytest.raises(ValueError, match="seed"):
         HardNegativeBatchSampler(ids, 8, query_latlon=latlon, seed=2).load_state_dict(
             other.state_dict())
 

@@ -195,8 +195,7 @@ def evaluate(config: dict, prepared: str | Path, setting: Setting, stage1: str |
     for k in sorted(set(ecfg["ks"]) | {ecfg["k"]}):
         kk = min(k, k_max)
         for use_prior in (True, False):
-            final = rerank_scores(prior[:, :kk], bev[:, :kk], use_prior, prior_temperature=t_prior,
-                                  bev_temperature=1.0)
+            final = rerank_scores(prior[:, :kk], bev[:, :kk], use_prior, prior_temperature=t_prior)
             ranks = rerank_ranks(cand[:, :kk], final, torch.as_tensor(positives), ranks1).numpy()
             default = k == ecfg["k"]
             if default and use_prior:

@@ -1,4 +1,4 @@
-"""Retrieval and pose metrics (DESIGN.md section 3) and the two-stage reranking of stage-1 candidates.
+"""Retrieval and pose metrics (the protocol of the README's Method section) and the two-stage reranking of stage-1 candidates.
 
 Conventions: a query's rank is the number of references strictly more similar than its positive, so R@k
 hits when rank < k. Recall and hit rate are percentages. Pose errors are computed on matching pairs only.
@@ -132,31 +132,30 @@ def pose_errors(pred_row, pred_col, true_row, true_col, m_per_px,
 
 
 def rerank_scores(prior_scores: torch.Tensor, bev_scores: torch.Tensor, use_prior: bool = True, *,
-                  prior_temperature: float = 0.01, bev_temperature: float = 0.01) -> torch.Tensor:
+                  prior_temperature: float) -> torch.Tensor:
     """Final scores of the k candidates of each query (Q, k): log posterior up to a per-query constant.
 
     Bayes over the candidates: log p(ref | query) = log prior + log likelihood + const, with
     log prior = log_softmax(stage-1 similarity / prior_temperature) over the k candidates and
-    log likelihood = BEV score s / bev_temperature (the temperature the BEV logits were trained with;
-    pass 1.0 if `bev_scores` are already logits). Without the prior, the BEV term alone.
+    log likelihood = the BEV retrieval score s (already a logit: logsumexp of S / temperature).
+    Without the prior, the BEV term alone.
     """
     prior_scores, bev_scores = torch.as_tensor(prior_scores), torch.as_tensor(bev_scores)
     if prior_scores.ndim != 2 or prior_scores.shape != bev_scores.shape:
         raise ValueError(f"prior and BEV scores must both be (Q, k), got {tuple(prior_scores.shape)} and "
                          f"{tuple(bev_scores.shape)}")
-    if prior_temperature <= 0 or bev_temperature <= 0:
-        raise ValueError("temperatures must be positive")
-    final = bev_scores.double() / bev_temperature
+    if prior_temperature <= 0:
+        raise ValueError("the prior's temperature must be positive")
+    final = bev_scores.double()
     if use_prior:
         final = final + torch.log_softmax(prior_scores.double() / prior_temperature, dim=1)
     return final
 
 
 def rerank(prior_scores: torch.Tensor, bev_scores: torch.Tensor, use_prior: bool = True, *,
-           prior_temperature: float = 0.01, bev_temperature: float = 0.01) -> torch.Tensor:
+           prior_temperature: float) -> torch.Tensor:
     """Order (Q, k) of candidate positions by decreasing final score; ties keep the stage-1 order."""
-    final = rerank_scores(prior_scores, bev_scores, use_prior,
-                          prior_temperature=prior_temperature, bev_temperature=bev_temperature)
+    final = rerank_scores(prior_scores, bev_scores, use_prior, prior_temperature=prior_temperature)
     return torch.argsort(final, dim=1, descending=True, stable=True)
 
 

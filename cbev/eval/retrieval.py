@@ -3,7 +3,7 @@
 Similarity is the inner product (cosine for L2-normalised embeddings, which the caller provides).
 The order of the top-k is decreasing score, ties broken by the lower reference index, so results are
 deterministic whatever the chunking. The rank of the positive is the number of references strictly more
-similar than it (DESIGN.md section 3), so a query whose positive ties with others is not penalised.
+similar than it (the README's protocol), so a query whose positive ties with others is not penalised.
 
 Cost per query chunk: one GEMM (chunk x D by D x R), a top-k along the references (a max over column groups,
 then torch.topk over the group maxima and the best groups' columns) and one in-place comparison-and-sum for

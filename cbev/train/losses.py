@@ -15,13 +15,11 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from cbev.errors import ConfigError
 
 
 def _check_square(logits: Tensor) -> int:
     if logits.ndim != 2 or logits.shape[0] != logits.shape[1]:
-        raise ConfigError(f"pair scores must be an (n, n) matrix, got shape {tuple(logits.shape)}",
-                          key="logits")
+        raise ValueError(f"pair scores must be an (n, n) matrix, got shape {tuple(logits.shape)}")
     return logits.shape[0]
 
 
@@ -36,7 +34,7 @@ def similarity_logits(q: Tensor, a: Tensor, temperature: float = 0.01) -> Tensor
     bfloat16 steps by 0.5.
     """
     if temperature <= 0:
-        raise ConfigError(f"temperature must be positive, got {temperature}", key="temperature")
+        raise ValueError(f"temperature must be positive, got {temperature}")
     with torch.autocast(device_type=q.device.type, enabled=False):
         q, a = F.normalize(_full_precision(q), dim=-1), F.normalize(_full_precision(a), dim=-1)
         return q @ a.transpose(-1, -2) / temperature
@@ -46,8 +44,7 @@ def symmetric_infonce(logits: Tensor, label_smoothing: float = 0.1, scale: float
     """Mean of the cross-entropies over rows (query -> aerial) and columns (aerial -> query)."""
     n = _check_square(logits)
     if not 0.0 <= label_smoothing < 1.0:
-        raise ConfigError(f"label_smoothing must lie in [0, 1), got {label_smoothing}",
-                          key="label_smoothing")
+        raise ValueError(f"label_smoothing must lie in [0, 1), got {label_smoothing}")
     scores = _full_precision(logits)
     scores = scores * scale if scale != 1.0 else scores
     target = torch.arange(n, device=logits.device)

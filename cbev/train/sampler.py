@@ -59,7 +59,7 @@ def topk_excluding(query: torch.Tensor, keys: torch.Tensor, exclude: torch.Tenso
 
 def _positive_int(value: int, key: str) -> int:
     if int(value) != value or value < 1:
-        raise ConfigError(f"must be a positive integer, got {value!r}", key=key)
+        raise ValueError(f"{key} must be a positive integer, got {value!r}")
     return int(value)
 
 
@@ -76,7 +76,7 @@ class HardNegativeBatchSampler:
         aerial's centre (default: the query's own position, right for CVUSA / CVACT)."""
         ids = np.asarray(aerial_ids)
         if ids.ndim != 1 or len(ids) == 0:
-            raise ConfigError("aerial_ids must be a non-empty 1-D array", key="aerial_ids")
+            raise ValueError("aerial_ids must be a non-empty 1-D array")
         self.n_queries = len(ids)
         self._aerial_values, self._code = np.unique(ids, return_inverse=True)
         self.n_aerials = len(self._aerial_values)
@@ -93,9 +93,8 @@ class HardNegativeBatchSampler:
         self.neighbour_range = _positive_int(neighbour_range if neighbour_range is not None
                                              else max(n, self.neighbour_select), "neighbour_range")
         if not 0 <= self.neighbour_nearest <= self.neighbour_select <= self.neighbour_range:
-            raise ConfigError("need 0 <= neighbour_nearest <= neighbour_select <= neighbour_range, got "
-                              f"{self.neighbour_nearest}, {self.neighbour_select}, {self.neighbour_range}",
-                              key="neighbour_select")
+            raise ValueError("need 0 <= neighbour_nearest <= neighbour_select <= neighbour_range, got "
+                              f"{self.neighbour_nearest}, {self.neighbour_select}, {self.neighbour_range}")
         self.min_distance_m = float(min_distance_m)
         self.chunk = _positive_int(chunk, "chunk")
 
@@ -107,7 +106,7 @@ class HardNegativeBatchSampler:
             a_ll = q_ll if aerial_latlon is None else self._latlon(aerial_latlon, "aerial_latlon")
             self._q_xyz, self._a_xyz = unit_sphere(q_ll), unit_sphere(a_ll)
         elif mine_gps or self.min_distance_m > 0:
-            raise ConfigError("GPS mining and min_distance_m need query_latlon", key="query_latlon")
+            raise ValueError("GPS mining and min_distance_m need query_latlon")
         # dot(query, aerial) <= cos(d / R)  <=>  great-circle distance >= d
         self._max_dot = np.cos(self.min_distance_m / EARTH_MEAN_RADIUS_M)
 
@@ -130,8 +129,8 @@ class HardNegativeBatchSampler:
     def _latlon(self, latlon: ArrayLike, key: str) -> np.ndarray:
         arr = np.asarray(latlon, dtype=np.float64)
         if arr.shape != (self.n_queries, 2) or not np.isfinite(arr).all():
-            raise ConfigError(f"must be a finite ({self.n_queries}, 2) array of lat/lon degrees, "
-                              f"got shape {arr.shape}", key=key)
+            raise ValueError(f"must be a finite ({self.n_queries}, 2) array of lat/lon degrees, "
+                              f"got shape {arr.shape}")
         return arr
 
     # -- neighbour tables -------------------------------------------------------------------
@@ -148,7 +147,7 @@ class HardNegativeBatchSampler:
     def gps_table(self) -> np.ndarray:
         """Neighbour table by great-circle distance from each query to the aerial centres."""
         if self._q_xyz is None:
-            raise ConfigError("GPS neighbours need query_latlon", key="query_latlon")
+            raise ValueError("GPS neighbours need query_latlon")
         a_xyz = self._a_xyz[self._first_query]
         return self._aerial_table(torch.from_numpy(self._q_xyz), torch.from_numpy(a_xyz))
 
@@ -157,12 +156,11 @@ class HardNegativeBatchSampler:
         """Neighbour table by cosine similarity of stored embeddings: `query_emb` (n_queries, d)
         in sampler row order; `aerial_emb` rows indexed by the aerial ids given at construction."""
         if query_emb.shape[0] != self.n_queries:
-            raise ConfigError(f"query_emb has {query_emb.shape[0]} rows, expected {self.n_queries}",
-                              key="query_emb")
+            raise ValueError(f"query_emb has {query_emb.shape[0]} rows, expected {self.n_queries}")
         ids = torch.from_numpy(self._aerial_values.astype(np.int64))
         if ids.min() < 0 or ids.max() >= aerial_emb.shape[0]:
-            raise ConfigError(f"aerial ids reach {int(ids.max())} but aerial_emb has "
-                              f"{aerial_emb.shape[0]} rows", key="aerial_emb")
+            raise ValueError(f"aerial ids reach {int(ids.max())} but aerial_emb has "
+                              f"{aerial_emb.shape[0]} rows")
         q = F.normalize(query_emb.float(), dim=1)
         a = F.normalize(aerial_emb[ids.to(aerial_emb.device)].float(), dim=1).to(q.device)
         return self._aerial_table(q, a)
@@ -175,11 +173,11 @@ class HardNegativeBatchSampler:
         else:
             t = np.asarray(table.cpu() if isinstance(table, torch.Tensor) else table)
             if t.ndim != 2 or t.shape[0] != self.n_queries or not np.issubdtype(t.dtype, np.integer):
-                raise ConfigError(f"neighbour table must be an integer ({self.n_queries}, k) array, "
-                                  f"got {t.dtype} {t.shape}", key="neighbours")
+                raise ValueError(f"neighbour table must be an integer ({self.n_queries}, k) array, "
+                                  f"got {t.dtype} {t.shape}")
             if t.size and (t.min() < -1 or t.max() >= self.n_queries):
-                raise ConfigError("neighbour table holds indices outside 0.."
-                                  f"{self.n_queries - 1} (or -1)", key="neighbours")
+                raise ValueError("neighbour table holds indices outside 0.."
+                                  f"{self.n_queries - 1} (or -1)")
             self._table, self.neighbour_source = t.astype(np.int64), str(source)
         self._cache = None
 
@@ -197,10 +195,10 @@ class HardNegativeBatchSampler:
     def shard(self, rank: int, world_size: int) -> "HardNegativeBatchSampler":
         """Yield only rank `rank`'s contiguous share of every batch (batch_size / world_size rows)."""
         if world_size < 1 or not 0 <= rank < world_size:
-            raise ConfigError(f"rank {rank} outside 0..{world_size - 1}", key="rank")
+            raise ValueError(f"rank {rank} outside 0..{world_size - 1}")
         if self.batch_size % world_size:
-            raise ConfigError(f"batch_size {self.batch_size} is not divisible by the world size "
-                              f"{world_size}", key="batch_size")
+            raise ValueError(f"batch_size {self.batch_size} is not divisible by the world size "
+                              f"{world_size}")
         self.rank, self.world_size = int(rank), int(world_size)
         return self
 
@@ -336,8 +334,8 @@ class HardNegativeBatchSampler:
         config = self._config()
         for key, value in state["config"].items():
             if config.get(key) != value:
-                raise ConfigError(f"sampler state was saved with {key} = {value!r}, "
-                                  f"this sampler has {config.get(key)!r}", key=key)
+                raise ValueError(f"sampler state was saved with {key} = {value!r}, "
+                                  f"this sampler has {config.get(key)!r}")
         table = state["neighbours"]
         self.set_neighbours(None if table is None else table.cpu().numpy().astype(np.int64),
                             source=state["neighbour_source"])

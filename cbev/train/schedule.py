@@ -6,7 +6,6 @@ import math
 import torch
 from torch.optim.lr_scheduler import LambdaLR
 
-from cbev.errors import ConfigError
 
 
 def warmup_cosine_factor(step: int, warmup_steps: int, total_steps: int) -> float:
@@ -26,10 +25,9 @@ def cosine_with_warmup(optimizer: torch.optim.Optimizer, warmup_steps: int,
                        total_steps: int) -> LambdaLR:
     """Per-step scheduler: call `scheduler.step()` after each `optimizer.step()`."""
     if warmup_steps < 0 or int(warmup_steps) != warmup_steps:
-        raise ConfigError(f"warmup_steps must be a non-negative integer, got {warmup_steps!r}",
-                          key="warmup_steps")
+        raise ValueError(f"warmup_steps must be a non-negative integer, got {warmup_steps!r}")
     if int(total_steps) != total_steps or total_steps <= warmup_steps:
-        raise ConfigError(f"total_steps ({total_steps!r}) must be an integer above warmup_steps "
-                          f"({warmup_steps})", key="total_steps")
+        raise ValueError(f"total_steps ({total_steps!r}) must be an integer above warmup_steps "
+                          f"({warmup_steps})")
     warmup, total = int(warmup_steps), int(total_steps)
     return LambdaLR(optimizer, lambda step: warmup_cosine_factor(step, warmup, total))

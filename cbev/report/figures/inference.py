@@ -106,8 +106,7 @@ def rerank_examples(data: PreparedData, stage1: str | Path, stage2: str | Path, 
             vol = score_volume_candidates(f_aerial[inverse[i]][None], f_bev[i:i + 1], mask,
                                           model2.n_theta, model2.n_t) / model2.temperature
             bev[i] = torch.logsumexp(vol.flatten(2), dim=2)[0]
-    final = rerank_scores(prior, bev, True, prior_temperature=prior_temperature(config, stage1),
-                          bev_temperature=1.0)
+    final = rerank_scores(prior, bev, True, prior_temperature=prior_temperature(config, stage1))
     return Reranking(rows=test.rows[picked], headings=test.headings[picked], positives=test.positives[picked],
                      candidates=test.refs[cand.numpy()], stage1_ranks=ranks.numpy(), final=final.numpy())
 
