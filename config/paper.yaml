@@ -8,14 +8,16 @@ datasets:
   cvusa: {root: /path/to/CVUSA}
   cvact: {root: /path/to/CVACT}
 prepare:
+  val_fraction: 0.0   # the paper trains on its full training splits: no validation split is carved
   sizes:
     vigor: {aerial_px: 384, pano_size: [384, 768], stage2_m_per_px: 0.168}
     cvusa: {aerial_px: 384, pano_size: [140, 768], stage2_m_per_px: 0.530}
     cvact: {aerial_px: 384, pano_size: [140, 768], stage2_m_per_px: 0.190}
   cross_dataset_m_per_px: 0.190
 model:
+  # grad_checkpointing: true fits batch 128 of ConvNeXt-B at 384 px on smaller GPUs (same results, ~1/3 slower)
   backbone: {name: convnext_base.fb_in22k_ft_in1k_384, pretrained: true, depths: null, dims: null,
-             ls_init_value: null}
+             ls_init_value: null, grad_checkpointing: false}
   stage2:
     stride: 8
     channels: {"4": 128, "8": 32, "16": 8}
@@ -31,6 +33,7 @@ eval: {prior_temperature: null}   # the prior at the temperature stage 1 was tra
 pretrain: {enabled: false}        # the paper's backbones start from timm's ImageNet weights
 train:
   num_workers: 8
+  validate: false                  # no validation split (prepare.val_fraction 0), no per-epoch curves
   init_unknown_from_known: false   # the paper trains every setting from the ImageNet weights
   # Mining from the first epoch (GPS, then embeddings; stage 2 by the stage-1 embeddings), as the paper.
   stage1: {epochs: 40, random_epochs: 0, batch_size: 128, lr: 1.0e-3, warmup_epochs: 1, mining_every: 2,

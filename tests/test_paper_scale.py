@@ -42,3 +42,29 @@ def test_stage2_paper_scale(paper_model_config, dataset, pano_hw, n_t, l_B):
     loss.backward()
     grads = [p.grad for p in model.parameters() if p.grad is not None]
     assert grads and all(torch.isfinite(g).all() for g in grads)
+
+
+def test_grad_checkpointing_gives_the_same_gradients():
+    """timm's activation checkpointing, switched on by model.backbone.grad_checkpointing, changes memory
+    only: the same loss and gradients (checked on the small synthetic backbone, both stages' forms)."""
+    import torch
+    from cbev.models.backbone import create_backbone
+
+    small = {"name": "convnext_atto", "pretrained": False, "depths": [1, 1, 2, 1], "dims": [16, 32, 64, 96],
+             "ls_init_value": 1.0}
+    for kwargs in ({}, {"features_only": True, "out_indices": (0, 1)}):
+        grads = []
+        for on in (False, True):
+            torch.manual_seed(0)
+            net = create_backbone({**small, "grad_checkpointing": on}, **kwargs)
+            flag = net.grad_checkpointing if kwargs else net.stages[0].grad_checkpointing
+            assert flag is on
+            x = torch.randn(2, 3, 64, 64)
+            out = net(x)
+            loss = sum(o.square().mean() for o in out) if isinstance(out, list) else out.square().mean()
+            loss.backward()
+            grads.append([p.grad.clone() for p in net.parameters() if p.grad is not None])
+        assert len(grads[0]) == len(grads[1]) > 0
+        for a, b in zip(*grads):
+            torch.testing.assert_close(a, b)
+

@@ -10,7 +10,8 @@ def create_backbone(cfg: dict, features_only: bool = False, out_indices: tuple[i
 
     `depths` / `dims` override the architecture of timm's ConvNeXt (a small ConvNeXt without
     pretrained weights for CPU runs); `ls_init_value` its layer-scale init (timm's 1e-6 suits
-    fine-tuning; a net trained from scratch in a few minutes learns faster with 1). Weights are loaded only when `pretrained` is true.
+    fine-tuning; a net trained from scratch in a few minutes learns faster with 1); `grad_checkpointing` timm's
+    activation checkpointing. Weights are loaded only when `pretrained` is true.
     """
     kwargs = {}
     if cfg.get("depths"):
@@ -25,7 +26,12 @@ def create_backbone(cfg: dict, features_only: bool = False, out_indices: tuple[i
             kwargs["out_indices"] = out_indices
     else:
         kwargs["num_classes"] = 0  # pooled features, no classifier
-    return timm.create_model(cfg["name"], pretrained=bool(cfg.get("pretrained", False)), **kwargs)
+    model = timm.create_model(cfg["name"], pretrained=bool(cfg.get("pretrained", False)), **kwargs)
+    if cfg.get("grad_checkpointing"):
+        # timm's activation checkpointing: recompute each stage in the backward pass (less memory for
+        # batch 128 of ConvNeXt-B at 384 px, about a third more compute); the results are the same
+        model.set_grad_checkpointing(True)
+    return model
 
 
 STRIDE_TO_INDEX = {4: 0, 8: 1, 16: 2, 32: 3}  # ConvNeXt stage outputs

@@ -149,6 +149,9 @@ properties:
           depths: {type: ["array", "null"], items: {$ref: "#/$defs/posint"}, minItems: 4, maxItems: 4}
           dims: {type: ["array", "null"], items: {$ref: "#/$defs/posint"}, minItems: 4, maxItems: 4}
           ls_init_value: {type: ["number", "null"], exclusiveMinimum: 0}
+          grad_checkpointing:
+            type: boolean
+            description: "timm's activation checkpointing (set_grad_checkpointing): less GPU memory, more compute"
       stage2:
         type: object
         additionalProperties: false
