@@ -14,7 +14,7 @@ import sys
 from pathlib import Path
 from typing import Callable
 
-from cbev.errors import CbevError
+from cbev.errors import CbevError, ConfigError
 
 COMMANDS: dict[str, Callable[[argparse.Namespace, dict], int | None]] = {}
 TORCH_COMMANDS = {"train", "evaluate", "figure"}
@@ -52,6 +52,24 @@ def _prepare_torch(threads: int | None) -> None:
 @command("check-config")
 def _check_config(args: argparse.Namespace, config: dict) -> None:
     print(f"config OK (flavour {config['flavour']})")
+
+
+@command("fetch-weights")
+def _fetch_weights(args: argparse.Namespace, config: dict) -> None:
+    """Download the configured timm weights once (where there is network) into model.backbone.weights_dir."""
+    import timm
+
+    from cbev.io import torch_save
+    from cbev.models.backbone import weights_file
+
+    cfg = config["model"]["backbone"]
+    target = Path(args.out) if args.out else weights_file(cfg)
+    if target is None:
+        raise ConfigError("nothing to fetch: model.backbone.pretrained is false or weights_dir is null",
+                          key="model.backbone.weights_dir")
+    model = timm.create_model(cfg["name"], pretrained=True)  # timm's own download (Hugging Face hub)
+    torch_save(model.state_dict(), target)
+    print(f"{cfg['name']}: {sum(t.numel() for t in model.state_dict().values()):,} values -> {target}")
 
 
 @command("synth")
@@ -227,6 +245,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--init-model", default=None, help="model.pt of the same stage whose weights start the training")
     p.add_argument("--pretrained-model", default=None,
                    help="model.pt of the same stage, trained on other data, whose fitting tensors start the training")
+    p = sub.add_parser("fetch-weights", parents=[common],
+                       help="download the configured timm weights into model.backbone.weights_dir (needs network)")
+    p.add_argument("--out", default=None, help="the weights file (default: <weights_dir>/<name>.pth)")
     p = sub.add_parser("evaluate", parents=[common], help="retrieval, reranking and pose errors -> result CSV")
     p.add_argument("--prepared", required=True, help="the test dataset's prepared folder")
     p.add_argument("--benchmark", required=True)

@@ -44,7 +44,9 @@ class Setting:
 
 def load_model(path: str | Path, device: torch.device) -> torch.nn.Module:
     payload = torch.load(path, map_location=device, weights_only=True)
-    model = build_model(payload["stage"], payload["model_config"], payload["dataset"], payload["orientation"])
+    config = payload["model_config"]  # trained weights follow: no pretrained ones to fetch first
+    config = {**config, "backbone": {**config["backbone"], "pretrained": False}}
+    model = build_model(payload["stage"], config, payload["dataset"], payload["orientation"])
     model.load_state_dict(payload["model"])
     return model.to(device).eval()
 

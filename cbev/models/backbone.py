@@ -4,6 +4,9 @@ from __future__ import annotations
 import timm
 import torch.nn as nn
 
+from cbev.errors import DataError
+from cbev.models.weights import weights_file
+
 
 def create_backbone(cfg: dict, features_only: bool = False, out_indices: tuple[int, ...] | None = None) -> nn.Module:
     """timm.create_model from a config section {name, pretrained, depths?, dims?}.
@@ -11,7 +14,8 @@ def create_backbone(cfg: dict, features_only: bool = False, out_indices: tuple[i
     `depths` / `dims` override the architecture of timm's ConvNeXt (a small ConvNeXt without
     pretrained weights for CPU runs); `ls_init_value` its layer-scale init (timm's 1e-6 suits
     fine-tuning; a net trained from scratch in a few minutes learns faster with 1); `grad_checkpointing` timm's
-    activation checkpointing. Weights are loaded only when `pretrained` is true.
+    activation checkpointing. Weights are loaded only when `pretrained` is true: from `weights_dir` when
+    set (see `weights_file`), else by timm's download.
     """
     kwargs = {}
     if cfg.get("depths"):
@@ -26,6 +30,12 @@ def create_backbone(cfg: dict, features_only: bool = False, out_indices: tuple[i
             kwargs["out_indices"] = out_indices
     else:
         kwargs["num_classes"] = 0  # pooled features, no classifier
+    local = weights_file(cfg)
+    if local is not None:  # offline nodes: never the network, the file `cbev fetch-weights` wrote
+        if not local.is_file():
+            raise DataError("pretrained weights not found (run `snakemake weights` where there is "
+                            "network)", path=local, key="model.backbone.weights_dir")
+        kwargs["pretrained_cfg_overlay"] = {"file": str(local)}
     model = timm.create_model(cfg["name"], pretrained=bool(cfg.get("pretrained", False)), **kwargs)
     if cfg.get("grad_checkpointing"):
         # timm's activation checkpointing: recompute each stage in the backward pass (less memory for

@@ -230,7 +230,8 @@ def train(stage: str, config: dict, prepared: str | Path, benchmark: str, orient
     if stage == "stage2" and mining_model is not None:
         from cbev.models.retrieval import RetrievalModel
 
-        miner = RetrievalModel(config["model"]["backbone"]).to(device)
+        # its weights come from the file: no pretrained download for a model about to be overwritten
+        miner = RetrievalModel({**config["model"]["backbone"], "pretrained": False}).to(device)
         miner.load_state_dict(torch.load(mining_model, map_location=device, weights_only=True)["model"])
         mine_with(miner)
         del miner

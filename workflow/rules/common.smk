@@ -9,6 +9,7 @@ from pathlib import Path
 from cbev.config import check_consistency, deep_merge, SCHEMA_PATH
 from cbev.data.layout import check_roots
 from cbev.data.prepare import ARRAY_NAMES
+from cbev.models.weights import weights_file
 from cbev.experiments import (aerial_arrays, evaluation_jobs, pose_only, split_setting, table_evaluations,
                               training_jobs, variant_overlay)
 
@@ -94,6 +95,12 @@ def pretrain_config_json(stage):
     keys = ("flavour", "seed", "device", "data_dir", "datasets", "synthetic", "protocol", "model", "train",
             "eval", "prepare")
     return json.dumps({k: merged[k] for k in keys}, sort_keys=True, separators=(",", ":"))
+
+
+def backbone_weights(wildcards):
+    """The local pretrained-weights file the trainings load, when model.backbone.weights_dir is set."""
+    path = weights_file(config["model"]["backbone"])
+    return [] if path is None else str(path)
 
 
 def pretrained_model(wildcards):

@@ -46,6 +46,7 @@ rule pretrain:
     input:
         queries=rules.prepare_pretrain_world.output.queries,
         rest=rules.prepare_pretrain_world.output,
+        weights=backbone_weights,
     output:
         model="results/pretrain/{stage}/model.pt",
         log_csv="results/pretrain/{stage}/log.csv",

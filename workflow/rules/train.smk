@@ -7,6 +7,7 @@ rule train:
         mining=mining_model,
         init=init_model,
         pretrained=pretrained_model,
+        weights=backbone_weights,
     output:
         model="results/models/{train}/{orientation}/{stage}/{variant}/seed{seed}/model.pt",
         log_csv="results/models/{train}/{orientation}/{stage}/{variant}/seed{seed}/log.csv",

@@ -149,6 +149,9 @@ properties:
           depths: {type: ["array", "null"], items: {$ref: "#/$defs/posint"}, minItems: 4, maxItems: 4}
           dims: {type: ["array", "null"], items: {$ref: "#/$defs/posint"}, minItems: 4, maxItems: 4}
           ls_init_value: {type: ["number", "null"], exclusiveMinimum: 0}
+          weights_dir:
+            type: ["string", "null"]
+            description: "folder of local pretrained weights (<name>.pth, written by `snakemake weights`); null: timm downloads on first use"
           grad_checkpointing:
             type: boolean
             description: "timm's activation checkpointing (set_grad_checkpointing): less GPU memory, more compute"

@@ -1,0 +1,22 @@
+# Pretrained backbone weights for offline compute nodes: fetched once on the submit host (a local rule,
+# where there is network) into model.backbone.weights_dir; every training then loads that file.
+
+
+rule fetch_weights:
+    output:
+        f"{config['model']['backbone'].get('weights_dir') or 'weights'}/{{name}}.pth",
+    params:
+        cfg=cfg_json("model"),
+    localrule: True
+    log:
+        "logs/fetch_weights_{name}.log",
+    conda:
+        ENV
+    shell:
+        "python -m cbev fetch-weights --out {output:q} --config-json {params.cfg:q} > {log:q} 2>&1"
+
+
+rule weights:
+    input:
+        backbone_weights,
+    localrule: True
