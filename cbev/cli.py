@@ -331,7 +331,10 @@ def _terminate(signum, frame) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    previous = signal.signal(signal.SIGTERM, _terminate)
+    try:
+        previous = signal.signal(signal.SIGTERM, _terminate)
+    except ValueError:  # not the main thread (an embedding application): leave signals alone
+        previous = None
     try:
         from cbev.config import load_config
 
@@ -347,7 +350,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"cbev {args.command}: terminated (SIGTERM); partial outputs removed", file=sys.stderr)
         return 128 + signal.SIGTERM
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
     return status or 0
 
 
