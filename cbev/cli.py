@@ -51,7 +51,17 @@ def _prepare_torch(threads: int | None) -> None:
 
 @command("check-config")
 def _check_config(args: argparse.Namespace, config: dict) -> None:
+    from cbev.data.layout import check_roots
+
+    check_roots(config)  # a root that is no dataset fails here, as in the workflow's dry run
     print(f"config OK (flavour {config['flavour']})")
+
+
+@command("doctor")
+def _doctor(args: argparse.Namespace, config: dict) -> int:
+    from cbev.doctor import report
+
+    return report(config)
 
 
 @command("fetch-weights")
@@ -245,6 +255,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--init-model", default=None, help="model.pt of the same stage whose weights start the training")
     p.add_argument("--pretrained-model", default=None,
                    help="model.pt of the same stage, trained on other data, whose fitting tensors start the training")
+    sub.add_parser("doctor", parents=[common],
+                   help="device, driver, kernel compiler, weights and dataset roots of a config: OK / problem per line")
     p = sub.add_parser("fetch-weights", parents=[common],
                        help="download the configured timm weights into model.backbone.weights_dir (needs network)")
     p.add_argument("--out", default=None, help="the weights file (default: <weights_dir>/<name>.pth)")
