@@ -168,3 +168,24 @@ def test_paper_evaluations_ask_for_the_memory_their_references_need(tiny_dataset
     assert mem("results/eval/cvact-test/known/cvact-val/default/seed0.csv", *paper) == 64000
     assert mem("results/eval/cvusa-main/known/cvusa-main/default/seed0.csv", *paper) == 16000
     assert mem("results/eval/vigor-same/known/vigor-same/default/seed0.csv", str(overlay)) == 16000
+
+
+def test_slurm_profile_places_cpu_and_gpu_rules_and_counts_the_launchers_gpus(tiny_datasets, tmp_path):
+    """A dry run of the paper config through workflow/profiles/slurm: preprocessing on the CPU partition,
+    trainings on the GPU partition with one GPU per torchrun process, evaluations with one GPU."""
+    roots = {"vigor": {"root": str(tiny_datasets / "vigor"), "labels": "corrected"},
+             "cvusa": {"root": str(tiny_datasets / "cvusa")}, "cvact": {"root": str(tiny_datasets / "cvact")}}
+    overlay = tmp_path / "cluster.yaml"
+    overlay.write_text(json.dumps({"datasets": roots, "data_dir": str(tmp_path / "work"),
+                                   "train": {"launcher": "torchrun --standalone --nproc_per_node 4"}}))
+    proc = _snakemake(["-n", "--nolock", "table1", "--workflow-profile", "workflow/profiles/slurm",
+                       "--configfile", "config/paper.yaml", str(overlay)], REPO_ROOT, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    jobs = re.findall(r"^rule (\w+):\n(.*?)(?=^rule |\Z)", proc.stdout + proc.stderr, re.S | re.M)
+    resources = {}
+    for rule, body in jobs:
+        found = re.search(r"resources: (.*)", body)
+        resources.setdefault(rule, []).append(found.group(1) if found else "")
+    assert resources["train"] and all("slurm_partition=gpu" in r and "gpu=4" in r for r in resources["train"])
+    assert all("slurm_partition=gpu" in r and "gpu=1" in r for r in resources["evaluate"])
+    assert all("slurm_partition=cpu" in r and "gpu=" not in r for r in resources["prepare_dataset"])

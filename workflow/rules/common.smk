@@ -1,5 +1,6 @@
 # Config validation and the helpers the rule files share.
 import json
+import re
 import shlex
 
 from snakemake.utils import validate
@@ -95,6 +96,12 @@ def pretrain_config_json(stage):
     keys = ("flavour", "seed", "device", "data_dir", "datasets", "synthetic", "protocol", "model", "train",
             "eval", "prepare")
     return json.dumps({k: merged[k] for k in keys}, sort_keys=True, separators=(",", ":"))
+
+
+def launcher_gpus():
+    """GPUs a training job uses: one per process that train.launcher starts (torchrun's --nproc_per_node)."""
+    found = re.search(r"--nproc[_-]per[_-]node[= ](\d+)", config["train"]["launcher"])
+    return int(found.group(1)) if found else 1
 
 
 def backbone_weights(wildcards):

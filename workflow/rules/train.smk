@@ -23,7 +23,7 @@ rule train:
         launcher=config["train"]["launcher"],
     threads: 1
     resources:
-        gpu=1,
+        gpu=launcher_gpus(),
         mem_mb=16000,
         runtime=1440,
     log:
