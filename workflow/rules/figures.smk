@@ -41,7 +41,7 @@ rule figure_dataset_maps:
         png=report("figures/dataset_maps.png", caption="../report/dataset_maps.rst", category="Figures"),
         pdf="figures/dataset_maps.pdf",
     params:
-        prepared=" ".join(f"{d}={PREPARED}/{d}" for d in DATASETS),
+        prepared=[f"{d}={PREPARED}/{d}" for d in DATASETS],  # one quoted argument each
     log:
         "logs/figures/dataset_maps.log",
     conda:

@@ -7,7 +7,7 @@ rule side_lengths:
     output:
         "results/data/table5.csv",
     params:
-        prepared=" ".join(f"{d}={PREPARED}/{d}" for d in DATASETS),
+        prepared=[f"{d}={PREPARED}/{d}" for d in DATASETS],  # one quoted argument each
         cfg=cfg_json("flavour", "seed", "datasets"),
     log:
         "logs/side_lengths.log",
