@@ -144,17 +144,14 @@ def evaluate(config: dict, prepared: str | Path, setting: Setting, stage1: str |
             add(method, f"r{k}", rec[k], variant)
         add(method, "r1p", rec[k1p], variant)
 
+    source = data_source(config, *{d for d in setting.dataset.split("->")})
+    chunk = max(1, ecfg["rerank_chunk"])
     if setting.pose_only:
         if stage2 is None:
             raise ValueError("a pose-only evaluation needs a stage-2 model")
-        model2 = load_model(stage2, device)
-        f_aerial, _ = bev_maps(model2, data, setting.aerial_stage2, refs, device, desc="F_A")
-        f_bev, mask = bev_maps(model2, data, "pano", rows, device, headings=headings, desc="F_B")
-        match_device = matching_device(device, len(f_aerial), f_aerial.shape[1], f_aerial.shape[-1],
-                                       model2.l_B, model2.n_t)
-        _pose_rows(model2, data, rows, refs, positives, headings, f_aerial, f_bev, mask.to(match_device), add,
-                   max(1, ecfg["rerank_chunk"]), match_device)
-        return _finish(out, config, data_source(config, *{d for d in setting.dataset.split("->")}))
+        model2, f_aerial, f_bev, mask, match_device = _stage2_maps(stage2, data, setting, rows, refs, headings, device)
+        _pose_rows(model2, data, rows, refs, positives, headings, f_aerial, f_bev, mask, add, chunk, match_device)
+        return _finish(out, config, source)
 
     model1 = load_model(stage1, device)
     q_emb = embed(model1, data.arrays["pano"], rows, device, headings=headings, desc="embed queries")
@@ -170,21 +167,15 @@ def evaluate(config: dict, prepared: str | Path, setting: Setting, stage1: str |
         semi = [" ".join(str(ref_local[int(s)]) for s in str(item).split() if ref_local[int(s)] >= 0)
                 for item in data.queries["semi"].to_numpy()[rows]]
         add("baseline", "hit_rate", hit_rate(cand[:, 0], positives, semi))
-    source = data_source(config, *{d for d in setting.dataset.split("->")})
     if stage2 is None:
         return _finish(out, config, source)
 
-    model2 = load_model(stage2, device)
-    f_aerial, _ = bev_maps(model2, data, setting.aerial_stage2, refs, device, desc="F_A")
-    f_bev, mask = bev_maps(model2, data, "pano", rows, device, headings=headings, desc="F_B")
+    model2, f_aerial, f_bev, mask_dev, match_device = _stage2_maps(stage2, data, setting, rows, refs, headings,
+                                                                   device)
     bev = torch.empty(len(rows), k_max)
-    chunk = max(1, ecfg["rerank_chunk"])
     # Each aerial's spectrum is computed once and each query's rotated templates once; a candidate
-    # costs only the per-frequency channel contraction and the partial inverse FFT. The matching runs
-    # where the models ran (the GPU when present); the maps themselves stay in host memory.
-    match_device = matching_device(device, len(f_aerial), f_aerial.shape[1], f_aerial.shape[-1], model2.l_B, model2.n_t)
+    # costs only the per-frequency channel contraction and the partial inverse FFT.
     spectra = aerial_spectra_on(f_aerial, model2.l_B, model2.n_t, match_device)
-    mask_dev = mask.to(match_device)
     for start in tqdm(range(0, len(rows), chunk), desc="rerank", leave=False):
         sl = slice(start, start + chunk)
         fb = f_bev[sl].to(match_device)
@@ -215,6 +206,18 @@ def evaluate(config: dict, prepared: str | Path, setting: Setting, stage1: str |
     if not setting.variant:
         _name_default_variants(out, config)
     return _finish(out, config, source)
+
+
+def _stage2_maps(stage2: str | Path, data: PreparedData, setting: Setting, rows: np.ndarray, refs: np.ndarray,
+                 headings: np.ndarray, device: torch.device):
+    """(model, F_A of the references, F_B of the queries, the BEV mask on the matching device, that device).
+    The matching runs where the models ran (the GPU when present); the maps stay in host memory."""
+    model2 = load_model(stage2, device)
+    f_aerial, _ = bev_maps(model2, data, setting.aerial_stage2, refs, device, desc="F_A")
+    f_bev, mask = bev_maps(model2, data, "pano", rows, device, headings=headings, desc="F_B")
+    match_device = matching_device(device, len(f_aerial), f_aerial.shape[1], f_aerial.shape[-1], model2.l_B,
+                                   model2.n_t)
+    return model2, f_aerial, f_bev, mask.to(match_device), match_device
 
 
 def _name_default_variants(out: list[dict], config: dict) -> None:
