@@ -90,14 +90,16 @@ train:
   validate: true
   val_queries: 64
   # The paper: batch 128 / 18, 40 / 20 epochs, lr 1e-3 / 1e-4, temperature 0.01 in both stages.
-  # From scratch on the synthetic world, stage 1 collapses to a constant embedding at temperature 0.01
-  # (measured); 0.05 learns. Stage 2 learns at 0.01.
+  # Stage 1 from (near) scratch: a cold temperature first drives every embedding to one point (the loss sits
+  # at ln(batch) for epochs). Measured, 6 epochs from scratch, CVACT-Val validation R@1 among 243 aerials
+  # (chance 0.4 %): T 0.05 0.4 %, 0.1 2.9 %, 0.2 4.5 %, 0.3 2.1 %; VIGOR same-area validation R@100 among
+  # 1,024: 0.05 32.8 %, 0.1 39.0 %, 0.2 39.6 %. Stage 2 learns at the paper's 0.01.
   # random_epochs: random batches before hard-negative mining (GPS neighbours on random weights are the
   # query's own surroundings). Epochs are few because every training starts from the pretraining models
   # (section pretrain): a pretrained stage 2's validation R@1 no longer rises after 5 of 8 epochs (measured).
   # Stage 2 then mines (2 random epochs of 8 gave 10.4 % against 7.8 % with 8 random, measured).
   stage1: {epochs: 6, random_epochs: 3, batch_size: 32, lr: 1.0e-3, weight_decay: 0.01, warmup_epochs: 1,
-           mining_every: 2, label_smoothing: 0.1, temperature: 0.05, min_distance_m: 0.0,
+           mining_every: 2, label_smoothing: 0.1, temperature: 0.2, min_distance_m: 0.0,
            checkpoint_every: 20}
   # Stage 2's temperature is model.stage2.temperature (it scales the pose logits inside the score).
   stage2: {epochs: 5, random_epochs: 2, batch_size: 32, lr: 1.0e-3, weight_decay: 0.01, warmup_epochs: 1,

@@ -30,13 +30,7 @@ def prepared_cvact(tmp_path_factory):
     return config, root / "prepared" / "cvact"
 
 
-STAGE1_DOES_NOT_GENERALISE = pytest.mark.xfail(strict=True, reason=(
-    "known defect (issue 12): the stage-1 baseline trained from scratch does not rank unseen places above "
-    "chance (measured: validation R@1 0.00 % after 10 epochs here; 0-1 % on VIGOR); stage 2 reaches 81 %"))
-
-
-@pytest.mark.parametrize("stage, epochs", [pytest.param("stage1", 10, marks=STAGE1_DOES_NOT_GENERALISE),
-                                           ("stage2", 6)])
+@pytest.mark.parametrize("stage, epochs", [("stage1", 10), ("stage2", 6)])
 def test_stage_ranks_unseen_places_far_above_chance(prepared_cvact, tmp_path, stage, epochs):
     config, prepared = prepared_cvact
     tcfg = {**config["train"][stage], "epochs": epochs, "random_epochs": epochs}
