@@ -108,9 +108,9 @@ def _collect(args: argparse.Namespace, config: dict) -> None:
     import pandas as pd
 
     from cbev.io import write_csv
-    from cbev.report.results import read_results
+    from cbev.results import read_results
 
-    from cbev.report.results import aggregate_seeds
+    from cbev.results import aggregate_seeds
 
     rows = pd.concat([read_results(p) for p in args.inputs], ignore_index=True)
     write_csv(aggregate_seeds(rows), args.out, float_format="%.4f")
@@ -132,7 +132,7 @@ def _render_table(args: argparse.Namespace, config: dict) -> None:
 
     from cbev.io import write_text
     from cbev.report.published import load_published
-    from cbev.report.results import read_results
+    from cbev.results import read_results
     from cbev.report.tables import render_compare, write_table
 
     ours = pd.concat([read_results(p) for p in args.results]) if args.results else None

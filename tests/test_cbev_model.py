@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from cbev.config import load_config
-from cbev.train.trainer import build_model
+from cbev.models.factory import build_model
 
 
 def _model(normalize: str):

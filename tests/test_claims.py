@@ -17,7 +17,7 @@ from cbev.report import claims
 from cbev.report.claims import CLAIMS, CSV_COLUMNS, Cell, evaluate_claims
 from cbev.report.compare import read_result_files
 from cbev.report.published import load_published
-from cbev.report.results import RESULT_COLUMNS
+from cbev.results import RESULT_COLUMNS
 
 REPO = Path(__file__).resolve().parents[1]
 SETTINGS = load_config()["claims"]

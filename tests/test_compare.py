@@ -14,7 +14,7 @@ from cbev.io import write_csv
 from cbev.report.compare import (compare_expected, compare_paper, compare_results, read_report,
                                  read_result_files, report_failed, summary_line)
 from cbev.report.published import load_published
-from cbev.report.results import RESULT_COLUMNS
+from cbev.results import RESULT_COLUMNS
 
 REPO = Path(__file__).resolve().parents[1]
 TOL = 1e-6                                        # compare.expected of config/config.yaml
@@ -272,7 +272,7 @@ def test_snakemake_compare_fails_and_keeps_the_report(tmp_path):
 def test_seeds_are_aggregated_to_mean_and_std():
     import pandas as pd
 
-    from cbev.report.results import RESULT_COLUMNS, aggregate_seeds
+    from cbev.results import RESULT_COLUMNS, aggregate_seeds
 
     base = {c: "" for c in RESULT_COLUMNS}
     rows = [{**base, "dataset": "vigor", "split": "same", "orientation": "known", "method": "cbev",
@@ -289,7 +289,7 @@ def test_rendered_table_shows_mean_and_std_across_seeds():
     import pandas as pd
 
     from cbev.report.published import load_published
-    from cbev.report.results import RESULT_COLUMNS
+    from cbev.results import RESULT_COLUMNS
     from cbev.report.tables import render_table
 
     base = {c: "" for c in RESULT_COLUMNS}

@@ -23,8 +23,8 @@ from cbev.report.figures.inference import bev_stages, pose_examples, rerank_exam
 from cbev.report.figures.summary_bars import draw_summary_bars, measured_r1, published_r1
 from cbev.report.figures.training_curves import draw_training_curves, read_training_logs
 from cbev.report.published import load_published
-from cbev.report.results import RESULT_COLUMNS
-from cbev.train.trainer import build_model, embed
+from cbev.results import RESULT_COLUMNS
+from cbev.models.factory import build_model, embed
 
 REPO = Path(__file__).resolve().parents[1]
 PANO_HW, AERIAL_PX = (32, 64), 32

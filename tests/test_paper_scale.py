@@ -4,7 +4,7 @@ import torch
 
 from cbev.config import REPO_ROOT, load_config
 from cbev.train.losses import similarity_logits, symmetric_infonce
-from cbev.train.trainer import build_model
+from cbev.models.factory import build_model
 
 
 @pytest.fixture(scope="module")

@@ -9,7 +9,8 @@ from test_workflow import _snakemake
 
 from cbev.config import REPO_ROOT, load_config
 from cbev.errors import CbevError, ConfigError
-from cbev.train.trainer import _load_init, build_model
+from cbev.models.factory import build_model
+from cbev.train.trainer import _load_init
 
 
 def _stage2(config: dict, stride: int):

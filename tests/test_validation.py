@@ -18,7 +18,7 @@ from cbev.errors import ConfigError
 from cbev.eval.evaluate import _pose_rows
 from cbev.eval.metrics import recall_at_k
 from cbev.eval.retrieval import retrieve
-from cbev.train.trainer import build_model
+from cbev.models.factory import build_model
 from cbev.train.validation import VAL_COLUMNS, Validator, positive_ranks, preserved_rng
 
 REPO = Path(__file__).resolve().parents[1]

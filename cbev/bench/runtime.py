@@ -244,7 +244,7 @@ def measure_encoders(model_cfg: dict, aerial_px: int, pano_hw: tuple[int, int], 
 
     Returns {"F_A": [s per image per run], "F_B": [...], "F_A_shape": (c, l_A, l_A), "F_B_shape": (c, l_B, l_B)}.
     """
-    from cbev.train.trainer import build_model
+    from cbev.models.factory import build_model
 
     device = torch.device(device)
     with torch.random.fork_rng(devices=[]):  # weight init draws from the global RNG: leave it as it was
@@ -371,7 +371,8 @@ def train_step_seconds(stage: str, config: dict, aerial_px: int, pano_hw: tuple[
     """Seconds of each of `steps` optimizer steps of `stage` (as cbev.train.trainer.train runs them:
     both encoders, the stage's contrastive loss, backward, AdamW), on random images of the given sizes."""
     from cbev.train.distributed import distributed_symmetric_infonce
-    from cbev.train.trainer import _Scorer, build_model
+    from cbev.models.factory import build_model
+    from cbev.train.trainer import PairScorer
 
     device = torch.device(device)
     tcfg = config["train"][stage]
@@ -379,7 +380,7 @@ def train_step_seconds(stage: str, config: dict, aerial_px: int, pano_hw: tuple[
         torch.manual_seed(seed)
         model = build_model(stage, config["model"], dataset, orientation).to(device).train()
     optimizer = torch.optim.AdamW(model.parameters(), lr=tcfg["lr"], weight_decay=tcfg.get("weight_decay", 0.01))
-    scorer = _Scorer(stage, model, tcfg.get("temperature", 0.0))
+    scorer = PairScorer(stage, model, tcfg.get("temperature", 0.0))
     g = torch.Generator().manual_seed(seed)
     data = {"pano": torch.randn(batch, 3, *pano_hw, generator=g).to(device),
             "aerial": torch.randn(batch, 3, aerial_px, aerial_px, generator=g).to(device)}

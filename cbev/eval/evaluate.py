@@ -21,9 +21,9 @@ from cbev.eval.retrieval import retrieve
 from cbev.models.matching import (AerialSpectra, aerial_spectrum, correlate_candidates, match_geometry,
                                   score_volume, template_spectrum)
 from cbev.models.pose import expected_pose, position_errors_m
-from cbev.report.results import data_source, result_frame
+from cbev.results import data_source, result_frame
 from cbev.device import resolve_device
-from cbev.train.trainer import build_model, embed
+from cbev.models.factory import build_model, embed
 
 RECALL_KS = (1, 5, 10)
 
@@ -51,7 +51,10 @@ def load_model(path: str | Path, device: torch.device) -> torch.nn.Module:
     return model.to(device).eval()
 
 
-def _test_set(data: PreparedData, setting: Setting, seed: int):
+def evaluation_set(data: PreparedData, setting: Setting,
+                   seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(query rows, reference rows, each query's positive as a reference position, test headings) of a
+    setting's test split; unknown orientation draws one fixed seeded heading per query."""
     rows = data.split_rows(setting.benchmark, "test")
     refs = data.reference_rows(setting.benchmark, "test")
     local = np.full(len(data.references), -1, dtype=np.int64)
@@ -123,12 +126,12 @@ def aerial_spectra_on(f_aerial: torch.Tensor, l_B: int, n_t: int, device: torch.
 
 def evaluate(config: dict, prepared: str | Path, setting: Setting, stage1: str | Path,
              stage2: str | Path | None = None) -> pd.DataFrame:
-    """Result rows (see cbev.report.results) of the baseline and, with `stage2`, of C-BEV."""
+    """Result rows (see cbev.results) of the baseline and, with `stage2`, of C-BEV."""
     device = resolve_device(config["device"])
     ecfg = config["eval"]
     seed = int(config["seed"])
     data = PreparedData.open(prepared)
-    rows, refs, positives, headings = _test_set(data, setting, seed)
+    rows, refs, positives, headings = evaluation_set(data, setting, seed)
     n_refs = len(refs)
     convention = config["protocol"]["r1p_convention"]
     k1p = one_percent_k(n_refs, convention)

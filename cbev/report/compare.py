@@ -32,7 +32,7 @@ from tabulate import tabulate
 from cbev.errors import ConfigError, DataError
 from cbev.io import write_csv, write_text
 from cbev.report.published import DEFAULT_PATH as PUBLISHED_PATH, load_published
-from cbev.report.results import RESULT_COLUMNS, read_results
+from cbev.results import RESULT_COLUMNS, read_results
 from cbev.report.table_specs import CELL_FIELDS, TABLES
 from cbev.report.tables import compare_frame
 

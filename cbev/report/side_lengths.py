@@ -6,7 +6,7 @@ from pathlib import Path
 import pandas as pd
 
 from cbev.config import config_hash
-from cbev.report.results import data_source, result_frame
+from cbev.results import data_source, result_frame
 
 # (dataset label, training source (dataset, benchmark), testing source (dataset, benchmark))
 SPLITS = [

@@ -19,10 +19,11 @@ import torch
 from torch.utils.data import DataLoader
 from tqdm import tqdm
 
-from cbev.data.dataset import ImageDataset, PairDataset, PreparedData
+from cbev.data.dataset import PairDataset, PreparedData
 from cbev.device import resolve_device
 from cbev.errors import CbevError, ConfigError
 from cbev.io import torch_save, write_csv
+from cbev.models.factory import build_model, embed
 from cbev.train import distributed as dist_utils
 from cbev.train.checkpoint import latest_checkpoint, load_checkpoint, save_checkpoint
 from cbev.train.job_identity import job_digest
@@ -55,40 +56,12 @@ def _set_aside(path: Path, why: str) -> Path:
     return target
 
 
-def build_model(stage: str, model_cfg: dict, dataset: str, orientation: str) -> torch.nn.Module:
-    """The stage's model from the `model` config section (sizes per dataset and orientation)."""
-    from cbev.models.retrieval import RetrievalModel
-
-    if stage == "stage1":
-        return RetrievalModel(model_cfg["backbone"])
-    from cbev.models.cbev_model import CBEVModel
-
-    s2 = model_cfg["stage2"]
-    return CBEVModel(model_cfg["backbone"], stride=s2["stride"], channels=s2["channels"][str(s2["stride"])],
-                     pano_stride=s2["pano_stride"], pano_channels=s2["pano_channels"],
-                     depth_bins=s2["depth_bins"], l_B=s2["l_B"][dataset], n_t=s2["n_t"][dataset],
-                     n_theta=s2["n_theta_unknown"] if orientation == "unknown" else 1,
-                     temperature=s2["temperature"], normalize=s2.get("normalize", "global"))
-
-
 def _collate(items: list[dict]) -> dict:
     return {k: torch.stack([it[k] for it in items]) if torch.is_tensor(items[0][k])
             else torch.tensor([it[k] for it in items]) for k in items[0]}
 
 
-@torch.no_grad()
-def embed(model: torch.nn.Module, array: np.ndarray, rows: np.ndarray, device: torch.device,
-          batch_size: int = 64, headings: np.ndarray | None = None, desc: str = "embed") -> torch.Tensor:
-    """Stage-1 embeddings of `rows` of an image array (eval mode), on the CPU."""
-    model.eval()
-    loader = DataLoader(ImageDataset(array, rows, headings), batch_size=batch_size, shuffle=False)
-    out = [model(x.to(device)).float().cpu() for x in tqdm(loader, desc=desc, leave=False,
-                                                            disable=not dist_utils.is_main())]
-    model.train()
-    return torch.cat(out) if out else torch.zeros(0)
-
-
-class _Scorer:
+class PairScorer:
     """Pair scores of a stage: (queries' outputs, aerials' outputs) -> (n_q, n_a) logits."""
 
     def __init__(self, stage: str, model: torch.nn.Module, temperature: float) -> None:
@@ -193,7 +166,7 @@ def train(stage: str, config: dict, prepared: str | Path, benchmark: str, orient
     optimizer = torch.optim.AdamW(model.parameters(), lr=tcfg["lr"], weight_decay=tcfg["weight_decay"])
     scheduler = cosine_with_warmup(optimizer, warmup_steps=int(tcfg["warmup_epochs"] * steps_per_epoch),
                                    total_steps=tcfg["epochs"] * steps_per_epoch)
-    scorer = _Scorer(stage, model, tcfg.get("temperature", 0.0))  # stage 2: the model's own
+    scorer = PairScorer(stage, model, tcfg.get("temperature", 0.0))  # stage 2: the model's own
     pos_rows = queries["pos"].to_numpy()
 
     def mine_with(embedder: torch.nn.Module) -> None:

@@ -35,6 +35,7 @@ import numpy as np
 import torch
 
 from cbev.data.dataset import ImageDataset, PreparedData, fixed_test_headings
+from cbev.models.factory import embed
 from cbev.models.matching import score_volume
 from cbev.models.pose import expected_pose, position_errors_m
 
@@ -165,7 +166,6 @@ class Validator:
         return [fn(x.to(self.device)) for x in _batches(self.data.arrays[array], rows, headings)]
 
     def _embeddings(self, model: torch.nn.Module) -> tuple[torch.Tensor, torch.Tensor]:
-        from cbev.train.trainer import embed  # imported here: the trainer imports this module
 
         q = embed(model, self.data.arrays["pano"], self.rows, self.device, headings=self.headings,
                   desc="embed validation queries")

@@ -14,13 +14,13 @@ import torch
 
 from cbev.config import prior_temperature
 from cbev.data.dataset import PreparedData, roll_heading, to_tensor
-from cbev.eval.evaluate import Setting, _test_set, bev_maps, load_model
+from cbev.eval.evaluate import Setting, bev_maps, evaluation_set, load_model
 from cbev.eval.metrics import rerank_scores
 from cbev.eval.retrieval import retrieve
 from cbev.models.bev_projection import polar_attention
 from cbev.models.matching import score_volume, score_volume_candidates
 from cbev.models.pose import Pose, expected_pose, pose_probability_map
-from cbev.train.trainer import embed
+from cbev.models.factory import embed
 
 
 @dataclass(frozen=True)
@@ -35,7 +35,7 @@ class TestQueries:
 
     @classmethod
     def of(cls, data: PreparedData, benchmark: str, orientation: str, seed: int) -> "TestQueries":
-        rows, refs, local, headings = _test_set(data, Setting(dataset="", split=benchmark, benchmark=benchmark,
+        rows, refs, local, headings = evaluation_set(data, Setting(dataset="", split=benchmark, benchmark=benchmark,
                                                               orientation=orientation), seed)
         if len(rows) == 0:
             raise ValueError(f"benchmark {benchmark!r} has no test queries")

@@ -82,7 +82,7 @@ def measured_r1(results: pd.DataFrame | None, dataset: str, split: str, orientat
 
 def read_result_tables(paths: Iterable[str | Path]) -> pd.DataFrame | None:
     """Our result rows from the given CSVs (missing files are skipped: the figure then shows the paper alone)."""
-    from cbev.report.results import read_results
+    from cbev.results import read_results
 
     frames = [read_results(p) for p in paths if Path(p).is_file()]
     if not frames:

@@ -1,0 +1,38 @@
+"""Model construction from the `model` config section, and stage-1 embeddings of image arrays."""
+from __future__ import annotations
+
+import numpy as np
+import torch
+import torch.distributed as dist
+from torch.utils.data import DataLoader
+from tqdm import tqdm
+
+from cbev.data.dataset import ImageDataset
+
+
+def build_model(stage: str, model_cfg: dict, dataset: str, orientation: str) -> torch.nn.Module:
+    """The stage's model from the `model` config section (sizes per dataset and orientation)."""
+    from cbev.models.retrieval import RetrievalModel
+
+    if stage == "stage1":
+        return RetrievalModel(model_cfg["backbone"])
+    from cbev.models.cbev_model import CBEVModel
+
+    s2 = model_cfg["stage2"]
+    return CBEVModel(model_cfg["backbone"], stride=s2["stride"], channels=s2["channels"][str(s2["stride"])],
+                     pano_stride=s2["pano_stride"], pano_channels=s2["pano_channels"],
+                     depth_bins=s2["depth_bins"], l_B=s2["l_B"][dataset], n_t=s2["n_t"][dataset],
+                     n_theta=s2["n_theta_unknown"] if orientation == "unknown" else 1,
+                     temperature=s2["temperature"], normalize=s2.get("normalize", "global"))
+
+
+@torch.no_grad()
+def embed(model: torch.nn.Module, array: np.ndarray, rows: np.ndarray, device: torch.device,
+          batch_size: int = 64, headings: np.ndarray | None = None, desc: str = "embed") -> torch.Tensor:
+    """Stage-1 embeddings of `rows` of an image array (eval mode), on the CPU."""
+    model.eval()
+    loader = DataLoader(ImageDataset(array, rows, headings), batch_size=batch_size, shuffle=False)
+    quiet = dist.is_available() and dist.is_initialized() and dist.get_rank() != 0  # one bar per job
+    out = [model(x.to(device)).float().cpu() for x in tqdm(loader, desc=desc, leave=False, disable=quiet)]
+    model.train()
+    return torch.cat(out) if out else torch.zeros(0)
