@@ -68,6 +68,10 @@ pretrain:
   # 2.6 % and 6.5 m after 30 epochs (held-out R@1 stalls after 11: the 2,337 pairs are memorised);
   # pretrained on 2,337 pairs of another world, 10.4 % and 3.7 m; on 6,325 pairs (this world), 18.5 %, 2.4 m.
   enabled: true
+  # Measured at stage 1's temperature 0.2 (6 epochs, validation): from the stage-1 pretraining, CVACT-Val R@1
+  # 0.4-0.8 % against 4.5 % from nothing, VIGOR same-area R@100 32.8 % against 39.6 % (that pretraining learns
+  # only to tell its two cities apart). Not yet changed here: [stage2] alone needs a rerun of the default.
+  stages: [stage1, stage2]
   seed: 1
   benchmark: cross
   vigor: {tiles_per_side: 24}

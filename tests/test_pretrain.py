@@ -74,6 +74,18 @@ def test_trainings_from_scratch_start_from_the_pretraining_models():
             assert f"--pretrained-model results/pretrain/{stage}/model.pt" in command
 
 
+def test_pretrain_stages_chooses_which_stage_starts_from_a_pretraining_model(tmp_path):
+    only2 = tmp_path / "only2.yaml"
+    only2.write_text("pretrain: {stages: [stage2]}\n")
+    commands = [c for c in _plan("--configfile", str(only2)).split("\n\n") if " -m cbev train " in c]
+    assert [c for c in commands if "--out results/pretrain/" in c] == \
+        [c for c in commands if "--out results/pretrain/stage2" in c] != []
+    known = [c for c in commands if "--orientation known" in c and "--out results/models/" in c]
+    assert all(("--pretrained-model results/pretrain/stage2/model.pt" in c) == (" train stage2 " in c)
+               for c in known)
+    assert any(" train stage1 " in c for c in known) and "results/pretrain/stage1" not in "".join(commands)
+
+
 def test_without_pretraining_no_training_waits_for_it(tmp_path):
     off = tmp_path / "off.yaml"
     off.write_text("pretrain: {enabled: false}\n")

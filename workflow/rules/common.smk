@@ -112,7 +112,8 @@ def backbone_weights(wildcards):
 
 def pretrained_model(wildcards):
     """Trainings that start neither from a twin nor from timm's weights start from the pretraining model."""
-    if not config["pretrain"]["enabled"] or init_model(wildcards):
+    pre = config["pretrain"]
+    if not pre["enabled"] or wildcards.stage not in pre["stages"] or init_model(wildcards):
         return []
     return f"results/pretrain/{wildcards.stage}/model.pt"
 

@@ -180,10 +180,16 @@ properties:
   pretrain:
     type: object
     additionalProperties: false
-    required: [enabled, seed, benchmark, stage1, stage2]
+    required: [enabled, stages, seed, benchmark, stage1, stage2]
     description: the synthetic stand-in for pretrained backbone weights (one model per stage on a world of its own)
     properties:
       enabled: {type: boolean}
+      stages:
+        type: array
+        items: {type: string, enum: [stage1, stage2]}
+        minItems: 1
+        uniqueItems: true
+        description: the stages whose trainings start from a pretraining model (the others start from nothing)
       seed: {type: integer, minimum: 0, description: seed of the pretraining world (differ from synthetic.seed)}
       benchmark: {type: string, enum: [same, cross]}
       vigor: {type: object, description: "overrides of synthetic.vigor for the pretraining world"}
