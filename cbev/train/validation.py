@@ -166,7 +166,6 @@ class Validator:
         return [fn(x.to(self.device)) for x in _batches(self.data.arrays[array], rows, headings)]
 
     def _embeddings(self, model: torch.nn.Module) -> tuple[torch.Tensor, torch.Tensor]:
-
         q = embed(model, self.data.arrays["pano"], self.rows, self.device, headings=self.headings,
                   desc="embed validation queries")
         r = embed(model, self.data.arrays[self.aerial_array], self.candidates, self.device,
