@@ -39,5 +39,5 @@ train:
   init_unknown_from_known: false   # the paper trains every setting from the ImageNet weights
   # Mining from the first epoch (GPS, then embeddings; stage 2 by the stage-1 embeddings), as the paper.
   stage1: {epochs: 40, random_epochs: 0, batch_size: 128, lr: 1.0e-3, warmup_epochs: 1, mining_every: 2,
-           temperature: 0.01}
+           temperature: 0.01, rotate_augmentation: true}
   stage2: {epochs: 20, random_epochs: 0, batch_size: 18, lr: 1.0e-4, warmup_epochs: 1}

@@ -44,3 +44,63 @@ def test_fixed_headings_are_seeded_and_whole_columns():
     assert not np.array_equal(a, fixed_test_headings(100, 128, seed=2))
     assert np.allclose((a / 360 * 128) % 1, 0)
     assert a.min() >= 0 and a.max() < 360
+
+
+class _Prepared:
+    """The two arrays and the query table a PairDataset reads."""
+
+    def __init__(self, n=6, seed=0):
+        rng = np.random.default_rng(seed)
+        self.arrays = {"pano": rng.integers(0, 256, (n, 8, 32, 3), dtype=np.uint8),
+                       "aerial": rng.integers(0, 256, (n, 8, 8, 3), dtype=np.uint8)}
+        import pandas as pd
+        self.queries = pd.DataFrame({"pos": np.arange(n)})
+
+
+def _items(mode, rotate, epochs=4):
+    from cbev.data.dataset import PairDataset
+    ds = PairDataset(_Prepared(), np.arange(6), "aerial", mode, augment=True, flip=True, rotate=rotate)
+    plain = PairDataset(_Prepared(), np.arange(6), "aerial", "known", augment=False)
+    out = []
+    for epoch in range(epochs):
+        ds.set_epoch(epoch)
+        out += [(ds[i], plain[i]) for i in range(len(ds))]
+    return out
+
+
+def test_without_rotation_known_orientation_pairs_stay_north_up():
+    for item, plain in _items("known", rotate=False):
+        assert np.array_equal(item["aerial"], plain["aerial"]) and np.array_equal(item["pano"], plain["pano"])
+        assert float(item["heading"]) == 0.0
+
+
+def test_without_rotation_unknown_orientation_still_draws_a_heading_per_sample():
+    from cbev.data.dataset import to_tensor
+    items = _items("unknown", rotate=False)
+    headings = {float(item["heading"]) for item, _ in items}
+    assert len(headings) > len(items) // 2  # random headings, not one per panorama
+    data = _Prepared()
+    for item, plain in items:
+        assert np.array_equal(item["aerial"], plain["aerial"])  # the aerial is never turned
+        q = int(item["query"])
+        assert np.array_equal(item["pano"], to_tensor(roll_heading(data.arrays["pano"][q], float(item["heading"]))))
+
+
+def test_with_rotation_aerials_are_turned():
+    turned = [not np.array_equal(item["aerial"], plain["aerial"]) for item, plain in _items("known", rotate=True)]
+    assert 0 < sum(turned) < len(turned)
+
+
+def test_rotate_augmentation_is_one_switch_or_one_per_dataset():
+    import pytest
+
+    from cbev.config import load_config
+    from cbev.errors import ConfigError
+    from cbev.train.trainer import rotate_augmentation
+    per = {"vigor": False, "cvusa": True, "cvact": True}
+    assert [rotate_augmentation({"rotate_augmentation": per}, d) for d in per] == [False, True, True]
+    assert rotate_augmentation({}, "vigor") and not rotate_augmentation({"rotate_augmentation": False}, "cvact")
+    assert load_config(overrides={"train": {"stage2": {"rotate_augmentation": per}}})["train"]["stage2"][
+        "rotate_augmentation"] == per
+    with pytest.raises(ConfigError, match="rotate_augmentation"):
+        load_config(overrides={"train": {"stage2": {"rotate_augmentation": {"vigor": False}}}})

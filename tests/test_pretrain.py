@@ -58,8 +58,10 @@ def _plan(*extra: str) -> str:
     return out.stdout
 
 
-def test_trainings_from_scratch_start_from_the_pretraining_models():
-    plan = _plan()
+def test_trainings_from_scratch_start_from_the_pretraining_models(tmp_path):
+    both = tmp_path / "both.yaml"
+    both.write_text("pretrain: {stages: [stage1, stage2]}\n")
+    plan = _plan("--configfile", str(both))
     commands = [c for c in plan.split("\n\n") if " -m cbev train " in c]
     # Pretraining runs on its own world, on that world's cross-area training cities.
     pre = [c for c in commands if "--out results/pretrain/" in c]

@@ -99,13 +99,15 @@ def fixed_test_headings(n: int, width: int, seed: int) -> np.ndarray:
 class PairDataset(Dataset):
     """(panorama, positive aerial) pairs of one split, indexed by position in `rows`.
 
-    mode: 'known' or 'unknown' orientation. augment: training augmentations (random k*90 rotation,
-    flips when `flip`, a colour jitter of each view of strength `colour_jitter`); without it, known orientation is north-aligned and unknown orientation uses
-    the fixed seeded test headings.
+    mode: 'known' or 'unknown' orientation. augment: training augmentations (when `rotate`, a random k*90
+    rotation of both views and flips when `flip`; a colour jitter of each view of strength `colour_jitter`;
+    with unknown orientation a random heading per sample whether or not `rotate`); without it, known
+    orientation is north-aligned and unknown orientation uses the fixed seeded test headings.
     """
 
     def __init__(self, data: PreparedData, rows: np.ndarray, aerial: str, mode: str,
-                 augment: bool, flip: bool = False, seed: int = 0, colour_jitter: float = 0.0) -> None:
+                 augment: bool, flip: bool = False, seed: int = 0, colour_jitter: float = 0.0,
+                 rotate: bool = True) -> None:
         if mode not in ("known", "unknown"):
             raise ValueError(f"orientation mode must be 'known' or 'unknown', not {mode!r}")
         self.data, self.rows, self.mode, self.augment, self.flip = data, np.asarray(rows), mode, augment, flip
@@ -113,7 +115,7 @@ class PairDataset(Dataset):
         self.aerial = data.arrays[aerial]
         self.pos = data.queries["pos"].to_numpy()
         self.seed = seed
-        self.colour_jitter = colour_jitter
+        self.colour_jitter, self.rotate = colour_jitter, rotate
         self.epoch = 0
         width = self.pano.shape[2]
         self.headings = fixed_test_headings(len(self.rows), width, seed) if mode == "unknown" else np.zeros(len(self.rows))
@@ -134,10 +136,12 @@ class PairDataset(Dataset):
             # A per-sample, per-epoch generator: the same seed gives the same augmentations in any
             # worker order, and a resumed run continues the same sequence.
             rng = np.random.default_rng((self.seed, self.epoch, q))
-            if self.flip and rng.random() < 0.5:  # mirror the scene in both views (still north-up)
-                aerial, pano = aerial[:, ::-1], pano[:, ::-1]
-            k = int(rng.integers(4))
-            aerial = np.rot90(aerial, k)  # now "up" points to azimuth 90 k
+            k = 0
+            if self.rotate:
+                if self.flip and rng.random() < 0.5:  # mirror the scene in both views (still north-up)
+                    aerial, pano = aerial[:, ::-1], pano[:, ::-1]
+                k = int(rng.integers(4))
+                aerial = np.rot90(aerial, k)  # now "up" points to azimuth 90 k
             if self.mode == "known":
                 roll = 90.0 * k
             else:

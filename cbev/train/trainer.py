@@ -56,6 +56,12 @@ def _set_aside(path: Path, why: str) -> Path:
     return target
 
 
+def rotate_augmentation(stage_cfg: dict, dataset: str) -> bool:
+    """`train.stageN.rotate_augmentation` for `dataset`: one boolean for all datasets or one per dataset."""
+    value = stage_cfg.get("rotate_augmentation", True)
+    return bool(value[dataset] if isinstance(value, dict) else value)
+
+
 def _collate(items: list[dict]) -> dict:
     return {k: torch.stack([it[k] for it in items]) if torch.is_tensor(items[0][k])
             else torch.tensor([it[k] for it in items]) for k in items[0]}
@@ -141,7 +147,8 @@ def train(stage: str, config: dict, prepared: str | Path, benchmark: str, orient
     rows = data.split_rows(benchmark, "train")
     aerial_array = aerial_array or ("aerial_stage1" if stage == "stage1" else "aerial_stage2")
     train_set = PairDataset(data, rows, aerial_array, orientation, augment=True,
-                            flip=(stage == "stage1"), seed=seed, colour_jitter=tcfg.get("colour_jitter", 0.0))
+                            flip=(stage == "stage1"), seed=seed, colour_jitter=tcfg.get("colour_jitter", 0.0),
+                            rotate=rotate_augmentation(tcfg, dataset_name))
     queries = data.queries.iloc[rows]
     # Stage 2 fills each batch with the hardest neighbours of a single query (the paper's wording);
     # stage 1 mixes nearest and drawn neighbours of several seeds (the sampler's defaults).

@@ -43,6 +43,17 @@ $defs:
       min_distance_m: {type: number, minimum: 0}
       checkpoint_every: {$ref: "#/$defs/posint"}
       random_epochs: {type: integer, minimum: 0, description: "epochs of random batches before hard-negative mining starts"}
+      rotate_augmentation:
+        description: "rotate both views of a training pair by a random multiple of 90 deg (stage 1 also flips them), as the paper does; false: north-up pairs (an unknown-orientation panorama still gets a random heading). One boolean, or one per dataset"
+        oneOf:
+          - type: boolean
+          - type: object
+            additionalProperties: false
+            required: [vigor, cvusa, cvact]
+            properties:
+              vigor: {type: boolean}
+              cvusa: {type: boolean}
+              cvact: {type: boolean}
       colour_jitter:
         type: number
         minimum: 0
