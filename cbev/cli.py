@@ -227,6 +227,15 @@ def _update_expected(args: argparse.Namespace, config: dict) -> None:
     print(f"{out}: {len(rows)} expected rows of flavour {flavour}")
 
 
+@command("conda-env")
+def _conda_env(args: argparse.Namespace, config: dict) -> None:
+    from cbev.conda_env import render
+    from cbev.io import write_text
+
+    write_text(args.out, render(args.lock))
+    print(f"{args.out}: the conda environment of {args.lock}")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="cbev", description=__doc__.splitlines()[0])
     common = argparse.ArgumentParser(add_help=False)
@@ -324,6 +333,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "results/eval/.../seedN.csv)")
     p.add_argument("--out-md", required=True, help="the report (summary line, then one row per claim)")
     p.add_argument("--out-csv", required=True, help="the same rows as CSV, machine-readable")
+    p = sub.add_parser("conda-env", parents=[common],
+                       help="write the workflow's conda environment file from environment.lock")
+    p.add_argument("--lock", default="environment.lock")
+    p.add_argument("--out", default="workflow/envs/cbev.yaml")
     p = sub.add_parser("update-expected", parents=[common],
                        help="rewrite tests/expected/<flavour>.csv from the current results")
     p.add_argument("--results", nargs="+", required=True)
