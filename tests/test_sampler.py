@@ -223,3 +223,20 @@ def test_from_frames_reads_positives_and_positions_of_an_index():
     b = HardNegativeBatchSampler(ids, 16, query_latlon=pano, aerial_latlon=centre, seed=5,
                                  min_distance_m=50.0)
     assert list(a) == list(b)
+
+
+def test_training_reports_the_samplers_settings_as_its_config_keys(training_world, tmp_path):
+    import json
+
+    from cbev.config import load_config
+    from cbev.train import trainer
+
+    from conftest import SMOKE_CONFIG
+
+    overlay = json.loads(json.dumps(training_world.overlay))
+    overlay["train"]["stage1"] = {**overlay["train"]["stage1"], "batch_size": 10_000}
+    config = load_config([SMOKE_CONFIG], overrides=overlay)
+    with pytest.raises(ConfigError, match="distinct aerials") as err:
+        trainer.train("stage1", config, training_world.prepared, "same", "known", tmp_path / "out")
+    assert err.value.key == "train.stage1.batch_size"
+    assert not (tmp_path / "out" / "model.pt").exists()

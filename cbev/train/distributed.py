@@ -20,7 +20,7 @@ import torch.distributed as dist
 import torch.nn.functional as F
 from torch import Tensor
 
-from cbev.errors import ConfigError
+from cbev.errors import CbevError
 from cbev.train.losses import symmetric_infonce
 
 T = TypeVar("T")
@@ -48,7 +48,7 @@ def _env_int(name: str, default: int) -> int:
     try:
         return int(value)
     except ValueError:
-        raise ConfigError(f"environment variable must be an integer, got {value!r}", key=name) from None
+        raise CbevError(f"environment variable {name} must be an integer, got {value!r}") from None
 
 
 def _initialised() -> bool:
@@ -68,7 +68,7 @@ def init_distributed(backend: str | None = None, timeout: timedelta | None = Non
     if backend is None:
         backend = "nccl" if torch.cuda.is_available() else "gloo"
     if backend not in ("nccl", "gloo"):
-        raise ConfigError(f"unknown backend {backend!r} (nccl or gloo)", key="backend")
+        raise ValueError(f"unknown backend {backend!r} (nccl or gloo)")
     if backend == "nccl":
         torch.cuda.set_device(local_rank)
         device = torch.device("cuda", local_rank)
@@ -76,7 +76,7 @@ def init_distributed(backend: str | None = None, timeout: timedelta | None = Non
         device = torch.device("cpu")
     if world_size > 1 and not _initialised():
         if not 0 <= rank < world_size:
-            raise ConfigError(f"RANK {rank} outside 0..{world_size - 1}", key="RANK")
+            raise CbevError(f"environment variable RANK = {rank} lies outside 0..{world_size - 1} (WORLD_SIZE)")
         kwargs = {} if timeout is None else {"timeout": timeout}
         dist.init_process_group(backend=backend, init_method="env://",
                                 rank=rank, world_size=world_size, **kwargs)
@@ -169,7 +169,7 @@ def distributed_symmetric_infonce(q: Tensor, a: Tensor, score_fn: PairScores, *,
     for stage 1, BEV retrieval scores for stage 2). See the module docstring for the scaling.
     """
     if q.shape[0] != a.shape[0]:
-        raise ConfigError(f"{q.shape[0]} queries but {a.shape[0]} aerials on this rank", key="batch")
+        raise ValueError(f"{q.shape[0]} queries but {a.shape[0]} aerials on this rank")
     if not _initialised() or dist.get_world_size() == 1:
         return symmetric_infonce(score_fn(q, a), label_smoothing=label_smoothing, scale=scale)
     size, rank, m = dist.get_world_size(), dist.get_rank(), q.shape[0]

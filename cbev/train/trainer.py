@@ -10,8 +10,9 @@ from __future__ import annotations
 
 import time
 import warnings
-from contextlib import nullcontext
+from contextlib import contextmanager, nullcontext
 from pathlib import Path
+from typing import Iterator
 
 import numpy as np
 import pandas as pd
@@ -54,6 +55,16 @@ def _set_aside(path: Path, why: str) -> Path:
         target, n = path.with_name(f"{path.name}.{why}.{n}"), n + 1
     path.rename(target)
     return target
+
+
+@contextmanager
+def _stage_keys(stage: str) -> Iterator[None]:
+    """The sampler names its own settings (`batch_size`, `min_distance_m`): report them as the config keys
+    of this stage's training section."""
+    try:
+        yield
+    except ConfigError as exc:
+        raise ConfigError(exc.message, key=f"train.{stage}.{exc.key}" if exc.key else None) from None
 
 
 def rotate_augmentation(stage_cfg: dict, dataset: str) -> bool:
@@ -154,9 +165,11 @@ def train(stage: str, config: dict, prepared: str | Path, benchmark: str, orient
     # stage 1 mixes nearest and drawn neighbours of several seeds (the sampler's defaults).
     hardest = {"neighbour_select": tcfg["batch_size"] - 1,
                "neighbour_nearest": tcfg["batch_size"] - 1} if stage == "stage2" else {}
-    sampler = HardNegativeBatchSampler.from_frames(
-        queries, data.references, tcfg["batch_size"], seed=seed,
-        min_distance_m=tcfg["min_distance_m"] if min_distance_m is None else min_distance_m, **hardest)
+    with _stage_keys(stage):
+        sampler = HardNegativeBatchSampler.from_frames(
+            queries, data.references, tcfg["batch_size"], seed=seed,
+            min_distance_m=tcfg["min_distance_m"] if min_distance_m is None else min_distance_m, **hardest)
+        first = sampler.batches(0)
     model = build_model(stage, config["model"], dataset_name, orientation).to(device)
     net = model
     if world.size > 1:
@@ -168,7 +181,7 @@ def train(stage: str, config: dict, prepared: str | Path, benchmark: str, orient
     # Each query is in at most one batch of an epoch, so no epoch yields more batches than this; the
     # schedule must not reach lr 0 before the last epoch whatever mining yields.
     steps_per_epoch = len(rows) // tcfg["batch_size"]
-    if len(sampler.batches(0)) == 0:
+    if len(first) == 0:
         raise ValueError(f"{len(rows)} training queries make no full batch of {tcfg['batch_size']}")
     optimizer = torch.optim.AdamW(model.parameters(), lr=tcfg["lr"], weight_decay=tcfg["weight_decay"])
     scheduler = cosine_with_warmup(optimizer, warmup_steps=int(tcfg["warmup_epochs"] * steps_per_epoch),
@@ -248,7 +261,8 @@ def train(stage: str, config: dict, prepared: str | Path, benchmark: str, orient
         if (stage == "stage1" and start_batch == 0 and epoch >= max(every, random_epochs)
                 and (epoch % every == 0 or epoch == random_epochs)):
             mine_with(net)  # embeddings of the current model, recomputed every e epochs
-        batches = sampler.batches(epoch)
+        with _stage_keys(stage):
+            batches = sampler.batches(epoch)
         local = [b[world.rank * len(b) // world.size:(world.rank + 1) * len(b) // world.size] for b in batches]
         loader = DataLoader(train_set, batch_sampler=local[start_batch:], collate_fn=_collate,
                             num_workers=config["train"]["num_workers"])
