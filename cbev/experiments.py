@@ -1,6 +1,6 @@
 """The experiment grid behind tables 1-7: every training and evaluation job as one row of a table.
 
-The workflow turns these tables into Paramspace wildcards; nothing here runs anything.
+The workflow expands these tables into the wildcards of its rules; nothing here runs anything.
 
 A *training setting* is "<dataset>-<benchmark>" (vigor-same, vigor-cross, cvusa-main, cvact-val;
 CVACT-Test shares CVACT-Val's training split, so it is evaluated with the cvact-val models).

@@ -7,8 +7,9 @@ import torch
 
 from cbev.errors import ConfigError
 from cbev.eval import retrieve
-from cbev.eval.metrics import (angle_errors, hit_rate, one_percent_k, pose_errors, recall_at_k, rerank,
+from cbev.eval.metrics import (angle_errors, hit_rate, one_percent_k, recall_at_k, rerank,
                                rerank_ranks, rerank_scores)
+from cbev.models.pose import position_errors_m
 
 
 def test_recall_hand_values():
@@ -93,37 +94,18 @@ def test_hit_rate_bad_shapes():
         hit_rate([1], [1], ["a b"])
 
 
-def test_pose_errors_hand_values():
-    out = pose_errors(pred_row=[3.0, 10.0, 0.0], pred_col=[4.0, 10.0, 1.0], true_row=[0.0, 10.0, 0.0],
-                      true_col=[0.0, 4.0, 0.0], m_per_px=[0.5, 2.0, 1.0])
-    np.testing.assert_allclose(out["errors_m"], [2.5, 12.0, 1.0])
-    assert out["mean_m"] == pytest.approx(15.5 / 3) and out["median_m"] == pytest.approx(2.5)
-    assert "mean_deg" not in out
-    scalar = pose_errors([3.0], [4.0], [0.0], [0.0], 0.1)
-    assert scalar["mean_m"] == pytest.approx(0.5)
+def test_position_errors_hand_values():
+    # Cell i of a stride-s map is centred at pixel s (i + 0.5): cell (1, 1) of a stride-2 map at pixel (3, 3).
+    errors = position_errors_m(row_cells=[1.0, 4.5, -0.5], col_cells=[1.0, 4.5, 1.5], stride=2.0,
+                               true_row_px=[0.0, 10.0, 0.0], true_col_px=[-1.0, 4.0, 0.0], m_per_px=[0.5, 2.0, 1.0])
+    np.testing.assert_allclose(errors, [2.5, 12.0, 4.0])
+    assert position_errors_m(1.0, 1.0, 2.0, 0.0, -1.0, 0.1) == pytest.approx(0.5)
 
 
 def test_angle_errors_wrap():
     pred = np.array([350.0, 10.0, 180.0, -90.0, 725.0, 0.0, 359.0])
     true = np.array([10.0, 350.0, 0.0, 270.0, 0.0, 180.0, 0.0])
     np.testing.assert_allclose(angle_errors(pred, true), [20.0, 20.0, 180.0, 0.0, 5.0, 180.0, 1.0])
-    out = pose_errors([0, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0], 1.0,
-                      pred_heading=[350.0, 90.0, 0.0], true_heading=[10.0, 0.0, 0.0])
-    np.testing.assert_allclose(out["errors_deg"], [20.0, 90.0, 0.0])
-    assert out["mean_deg"] == pytest.approx(110 / 3) and out["median_deg"] == pytest.approx(20.0)
-
-
-def test_pose_errors_bad_inputs():
-    with pytest.raises(ValueError, match="both"):
-        pose_errors([0], [0], [0], [0], 1.0, pred_heading=[0.0])
-    with pytest.raises(ValueError):
-        pose_errors([0, 1], [0], [0], [0], 1.0)
-    with pytest.raises(ValueError):
-        pose_errors([0], [0], [0], [0], [1.0, 2.0])
-    with pytest.raises(ValueError):
-        pose_errors([0], [0], [0], [0], 0.0)
-    with pytest.raises(ValueError):
-        pose_errors([], [], [], [], 1.0)
 
 
 def test_rerank_hand_values():

@@ -101,36 +101,6 @@ def angle_errors(pred_deg, true_deg) -> np.ndarray:
     return np.minimum(d, 360.0 - d)
 
 
-def pose_errors(pred_row, pred_col, true_row, true_col, m_per_px,
-                pred_heading=None, true_heading=None) -> dict[str, object]:
-    """Metric translation error (and heading error when both headings are given) of matching pairs.
-
-    Rows and columns are pixels of one frame whose ground resolution is `m_per_px` (scalar or one per pair).
-    Returns per-pair arrays 'errors_m' (and 'errors_deg') with their 'mean_m', 'median_m'
-    ('mean_deg', 'median_deg').
-    """
-    pr, pc, tr, tc = (_numpy(a, np.float64).ravel() for a in (pred_row, pred_col, true_row, true_col))
-    if not (pr.shape == pc.shape == tr.shape == tc.shape) or pr.size == 0:
-        raise ValueError(f"pose coordinates must be non-empty arrays of one length, got "
-                         f"{pr.size}, {pc.size}, {tr.size}, {tc.size}")
-    scale = _numpy(m_per_px, np.float64)
-    if scale.ndim > 1 or (scale.ndim == 1 and scale.shape != pr.shape) or (scale <= 0).any():
-        raise ValueError("m_per_px must be positive: one value, or one per pair")
-    errors_m = np.hypot(pr - tr, pc - tc) * scale
-    out: dict[str, object] = {"errors_m": errors_m, "mean_m": float(errors_m.mean()),
-                              "median_m": float(np.median(errors_m))}
-    if (pred_heading is None) != (true_heading is None):
-        raise ValueError("give both pred_heading and true_heading, or neither")
-    if pred_heading is not None:
-        errors_deg = angle_errors(np.ravel(_numpy(pred_heading)),
-                                  np.ravel(_numpy(true_heading)))
-        if errors_deg.shape != pr.shape:
-            raise ValueError(f"headings must have one value per pair ({pr.size}), got {errors_deg.size}")
-        out.update(errors_deg=errors_deg, mean_deg=float(errors_deg.mean()),
-                   median_deg=float(np.median(errors_deg)))
-    return out
-
-
 def rerank_scores(prior_scores: torch.Tensor, bev_scores: torch.Tensor, use_prior: bool = True, *,
                   prior_temperature: float) -> torch.Tensor:
     """Final scores of the k candidates of each query (Q, k): log posterior up to a per-query constant.

@@ -127,7 +127,7 @@ def _load_init(net: torch.nn.Module, path: str | Path, stage: str, device: torch
 
 def train(stage: str, config: dict, prepared: str | Path, benchmark: str, orientation: str,
           out_dir: str | Path, aerial_array: str | None = None, mining_model: str | Path | None = None,
-          min_distance_m: float | None = None, threads: int | None = None,
+          min_distance_m: float | None = None,
           init_model: str | Path | None = None, pretrained_model: str | Path | None = None) -> Path:
     """Train one stage on `benchmark` of a prepared dataset; return the path of model.pt.
 
