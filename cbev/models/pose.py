@@ -12,7 +12,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from cbev.models.matching import match_geometry
+from cbev.models.matching import match_geometry, rotation_angles
 
 __all__ = ["Pose", "hypothesis_cells", "hypothesis_headings", "retrieval_score", "pose_probabilities",
            "pose_probability_map", "expected_pose", "argmax_pose", "position_errors_m"]
@@ -41,7 +41,7 @@ def hypothesis_cells(l_A: int, l_B: int, n_t: int, dtype: torch.dtype = torch.fl
 def hypothesis_headings(n_theta: int, dtype: torch.dtype = torch.float32,
                         device: torch.device | str | None = None) -> Tensor:
     """Heading (n_theta,) of each slice in degrees clockwise from north."""
-    return (torch.arange(n_theta, dtype=torch.float64) * (360.0 / n_theta)).to(dtype=dtype, device=device)
+    return rotation_angles(n_theta).to(dtype=dtype, device=device)
 
 
 def retrieval_score(volume: Tensor) -> Tensor:
