@@ -7,7 +7,9 @@ import pandas as pd
 
 from cbev.errors import DataError
 
-RESULT_COLUMNS = ["dataset", "split", "orientation", "method", "variant", "metric", "value",
+# What identifies a measured number (one cell of a table, per seed); every module keys rows by these.
+KEY_COLUMNS = ("dataset", "split", "orientation", "method", "variant", "metric")
+RESULT_COLUMNS = [*KEY_COLUMNS, "value",
                   "r1p_convention", "labels", "seed", "config_hash", "data_source", "flavour"]
 
 
@@ -45,16 +47,14 @@ def read_results(path: str | Path) -> pd.DataFrame:
     return frame
 
 
-KEY_COLUMNS = ["dataset", "split", "orientation", "method", "variant", "metric"]
-
 
 def aggregate_seeds(frame: pd.DataFrame) -> pd.DataFrame:
     """One row per cell: runs of several seeds become their mean, with `value_std` (sample standard
     deviation) and `n_seeds`; a single-seed frame is returned unchanged."""
     if frame["seed"].astype(str).nunique() <= 1:
         return frame
-    protocol = [c for c in RESULT_COLUMNS if c not in KEY_COLUMNS + ["value", "seed", "config_hash"]]
-    groups = frame.groupby(KEY_COLUMNS + protocol, sort=False, dropna=False)
+    protocol = [c for c in RESULT_COLUMNS if c not in (*KEY_COLUMNS, "value", "seed", "config_hash")]
+    groups = frame.groupby([*KEY_COLUMNS, *protocol], sort=False, dropna=False)
     out = groups.agg(value=("value", "mean"), value_std=("value", "std"), n_seeds=("value", "size"),
                      seed=("seed", lambda s: ",".join(str(v) for v in sorted(set(s)))),
                      config_hash=("config_hash", "first")).reset_index()

@@ -43,9 +43,10 @@ from cbev.errors import ConfigError, DataError
 from cbev.io import write_csv, write_text
 from cbev.report.compare import read_result_files
 from cbev.report.table_specs import METRICS, TABLES
+from cbev.results import KEY_COLUMNS
 
 STATUSES = ("HOLDS", "FAILS", "N/A")
-KEY = ("dataset", "split", "orientation", "method", "variant", "metric")
+KEY = KEY_COLUMNS
 MAX_CELLS = 4
 CSV_COLUMNS = (("id", "table", "status", "text", "numbers", "statistic", "value", "sd", "holds_if",
                 "threshold", "n_seeds", "seeds", "note")

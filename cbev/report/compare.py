@@ -32,11 +32,11 @@ from tabulate import tabulate
 from cbev.errors import ConfigError, DataError
 from cbev.io import write_csv, write_text
 from cbev.report.published import DEFAULT_PATH as PUBLISHED_PATH, load_published
-from cbev.results import RESULT_COLUMNS, read_results
-from cbev.report.table_specs import CELL_FIELDS, TABLES
+from cbev.results import KEY_COLUMNS, RESULT_COLUMNS, read_results
+from cbev.report.table_specs import CELL_FIELDS, METRICS, TABLES
 from cbev.report.tables import compare_frame
 
-KEY = ("dataset", "split", "orientation", "method", "variant", "metric")
+KEY = KEY_COLUMNS
 # Facts a number is only comparable under; config_hash is left out on purpose: a config change
 # that moves no number (workers, checkpoint interval) must not fail the comparison.
 PROTOCOL = ("r1p_convention", "labels", "seed", "data_source", "flavour")
@@ -45,15 +45,13 @@ STATUSES = ("FAIL", "MISSING", "IMPROVED", "NEW", "PASS")   # report order: wors
 REPORT_COLUMNS = ("key", "ours", "reference", "diff", "tolerance", "status", "note")
 CSV_COLUMNS = REPORT_COLUMNS + ("fails", "table") + KEY
 
-# Kind of each metric: which tolerance of compare.paper applies, and which direction is better.
+# Kind of each metric: which tolerance of compare.paper applies (which direction is better: table_specs.METRICS).
 METRIC_KINDS: dict[str, str] = {
     **{m: "recall" for m in ("r1", "r5", "r10", "r1p", "hit_rate")},
     **{m: "position_m" for m in ("mean_m", "median_m")},
     **{m: "orientation_deg" for m in ("mean_deg", "median_deg")},
     **{f"{e}_side_{s}_m": "side_m" for e in ("min", "max") for s in ("train", "test")},
 }
-HIGHER_IS_BETTER: dict[str, bool | None] = {
-    "recall": True, "position_m": False, "orientation_deg": False, "side_m": None}
 # Float noise of a difference of two decimals (31.1 - 30.1 = 1.0000000000000036) is not a miss.
 _SLACK = 1e-9
 
@@ -82,7 +80,8 @@ class Comparison:
 
 def higher_is_better(metric: str) -> bool | None:
     """True for recall, False for errors, None (no better value) for side lengths and unknowns."""
-    return HIGHER_IS_BETTER.get(METRIC_KINDS.get(metric, ""))
+    known = METRICS.get(metric)
+    return known.higher_is_better if known is not None else None
 
 
 def status_of(diff: float, tolerance: float, better: bool | None) -> str:

@@ -37,6 +37,7 @@ METRICS: dict[str, Metric] = {m.name: m for m in (
     Metric("r5", "R@5", "%", True, 2),
     Metric("r10", "R@10", "%", True, 2),
     Metric("r1p", "R@1%", "%", True, 2),
+    Metric("hit_rate", "Hit rate", "%", True, 2),
     Metric("mean_m", "Mean (m)", "m", False, 2),
     Metric("median_m", "Median (m)", "m", False, 2),
     Metric("mean_deg", "Mean (°)", "deg", False, 2),

@@ -19,8 +19,9 @@ from tabulate import tabulate
 from cbev.errors import DataError
 from cbev.io import write_text
 from cbev.report.table_specs import CELL_FIELDS, Column, TableSpec, cell_key, table_spec
+from cbev.results import KEY_COLUMNS
 
-OURS_COLUMNS = ("dataset", "split", "orientation", "method", "variant", "metric", "value")
+OURS_COLUMNS = (*KEY_COLUMNS, "value")
 COMPARE_COLUMNS = ("row", "column", "ours", "paper", "diff")
 MISSING = "-"
 
