@@ -100,6 +100,7 @@ def test_rotate_augmentation_is_one_switch_or_one_per_dataset():
     per = {"vigor": False, "cvusa": True, "cvact": True}
     assert [rotate_augmentation({"rotate_augmentation": per}, d) for d in per] == [False, True, True]
     assert rotate_augmentation({}, "vigor") and not rotate_augmentation({"rotate_augmentation": False}, "cvact")
+    assert rotate_augmentation({"rotate_augmentation": per}, "prepared")  # a folder named after no dataset
     assert load_config(overrides={"train": {"stage2": {"rotate_augmentation": per}}})["train"]["stage2"][
         "rotate_augmentation"] == per
     with pytest.raises(ConfigError, match="rotate_augmentation"):

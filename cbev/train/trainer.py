@@ -68,9 +68,10 @@ def _stage_keys(stage: str) -> Iterator[None]:
 
 
 def rotate_augmentation(stage_cfg: dict, dataset: str) -> bool:
-    """`train.stageN.rotate_augmentation` for `dataset`: one boolean for all datasets or one per dataset."""
+    """`train.stageN.rotate_augmentation` for `dataset`: one boolean for all datasets or one per dataset
+    (a prepared folder that is named after none of them rotates, as the paper does)."""
     value = stage_cfg.get("rotate_augmentation", True)
-    return bool(value[dataset] if isinstance(value, dict) else value)
+    return bool(value.get(dataset, True) if isinstance(value, dict) else value)
 
 
 def _collate(items: list[dict]) -> dict:
