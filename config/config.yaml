@@ -103,7 +103,8 @@ train:
   # (section pretrain): a pretrained stage 2's validation R@1 no longer rises after 5 of 8 epochs (measured).
   # Stage 2 then mines (2 random epochs of 8 gave 10.4 % against 7.8 % with 8 random, measured).
   # Stage 1 from scratch (see pretrain.stages), 16 epochs, until its validation R@1 stops rising: CVACT-Val
-  # validation R@1 6.2 % after 6 epochs, 19.3 % after 10, 38.7 % after 16 (37.9 % at epoch 13). On VIGOR it trains on north-up pairs (rotate_augmentation; the paper turns both views by k x 90 deg and
+  # validation R@1 6.2 % after 6 epochs, 19.3 % after 10, 38.7 % after 16 (37.9 % at epoch 13).
+  # On VIGOR it trains on north-up pairs (rotate_augmentation; the paper turns both views by k x 90 deg and
   # flips them): with the augmentation it does not even fit its training pairs (median rank of a training
   # query's positive among its city's 256 aerials 90 after 10 epochs, 2 without after 12; validation the same,
   # R@100 among 1,024 39.6 and 37.3 %). On CVACT-Val the augmentation helps: 19.3 % against 15.2 % (10 epochs).
