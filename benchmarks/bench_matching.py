@@ -48,6 +48,7 @@ import torch
 import torch.nn.functional as F
 from tabulate import tabulate
 
+from cbev.host import describe_cpu
 from cbev.io import write_csv
 from cbev.malloc import keep_freed_memory
 from cbev.models import native_matching
@@ -182,6 +183,7 @@ def main(argv: list[str] | None = None) -> None:
 
     rate = gemm_rate(args.repeat)
     rows = []
+    host = describe_cpu()
     for case in CASES:
         times = run_case(case, args.candidates, args.database, args.repeat, args.seed)
         med = {name: statistics.median(ts) * 1e3 / args.candidates for name, ts in times.items()}
@@ -191,7 +193,7 @@ def main(argv: list[str] | None = None) -> None:
         flops = {"fft": executed_flops(case, native), "fft_torch": executed_flops(case, False),
                  "direct": direct_flops(case), "fft_template": float("nan")}
         common = dict(case=f"{case.name} n_theta={case.n_theta}", n_theta=case.n_theta, c=case.c, l_A=case.l_A,
-                      l_B=case.l_B, n_t=case.n_t, candidates=args.candidates)
+                      l_B=case.l_B, n_t=case.n_t, candidates=args.candidates, host=host)
         for method in ("fft", "fft_torch", "direct", "fft_template"):
             timed = method in ("fft", "fft_torch")
             rows.append(dict(common, method=method, kernel=("native" if native else "torch") if method == "fft"
@@ -214,6 +216,7 @@ def main(argv: list[str] | None = None) -> None:
     print(f"float32, {args.threads} threads, k = {args.candidates} candidates, median (and min) of {args.repeat} "
           f"alternating runs; sgemm {rate / 1e9:.1f} GFLOP/s measured now (floor = counted flops / this rate); "
           f"load average {load}")
+    print(f"host: {host}")
     print("fft = template spectrum + correlate with the candidates' indices, per query / k (kernel: fused native "
           "kernel or PyTorch path); fft_torch = the same on the PyTorch path; fft_template = the per-query part; "
           "direct_over = direct time / this method's; cpu = process CPU time; gflops = executed or counted floor")

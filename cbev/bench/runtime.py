@@ -43,6 +43,7 @@ from tabulate import tabulate
 
 from cbev.config import REPO_ROOT, load_config
 from cbev.errors import DataError
+from cbev.host import cpu_facts, describe_cpu
 from cbev.eval.retrieval import DEFAULT_MEMORY_BUDGET, choose_chunks, retrieve
 from cbev.io import write_csv
 from cbev.models.matching import aerial_spectrum, correlate_candidates, match_geometry, rotate_templates, \
@@ -153,18 +154,10 @@ def _vigor_sizes(config: dict) -> tuple[int, tuple[int, int]]:
 
 # ------------------------------------------------------------------------------------------ timing tools
 def machine_info(device: str | torch.device) -> dict[str, str]:
-    """CPU model (/proc/cpuinfo), cores, torch threads and version, the device, the load average."""
+    """The CPU (model, family / model / stepping, caches, vector units), torch threads and version, the
+    device, the load average."""
     device = torch.device(device)
-    cpu = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo", encoding="utf-8") as handle:
-            for line in handle:
-                if line.startswith("model name"):
-                    cpu = line.split(":", 1)[1].strip()
-                    break
-    except OSError:
-        pass
-    info = {"cpu": cpu, "cpu_cores": str(os.cpu_count()), "torch_threads": str(torch.get_num_threads()),
+    info = {**cpu_facts(), "torch_threads": str(torch.get_num_threads()),
             "torch": torch.__version__, "python": platform.python_version(), "device": device.type,
             "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", ""),
             "OMP_WAIT_POLICY": os.environ.get("OMP_WAIT_POLICY", "")}
@@ -721,7 +714,7 @@ def render_markdown(results: Results, rule_times: pd.DataFrame | None, bench_dir
     device = m.get("gpu", "CPU") if m.get("device") == "cuda" else "CPU"
     quick = m.get("setting_quick") == "True"
     out = ["# Runtime and scalability", "",
-           f"Measured on {device} ({m.get('cpu', '?')}, {m.get('cpu_cores', '?')} cores, {m.get('torch_threads', '?')} "
+           f"Measured on {device} ({describe_cpu(m)}; {m.get('torch_threads', '?')} "
            f"torch threads, torch {m.get('torch', '?')}); the paper's numbers are from one Nvidia H100. "
            "Times are medians of alternating repeats; the machine may be shared, so compare ratios measured "
            "in the same run." + (" **Quick run: reduced sizes, not the paper's.**" if quick else ""), ""]
