@@ -1,8 +1,11 @@
 """The runtime benchmark's pieces: FLOP floors and the paper's estimate against hand-computed values, the
-per-rule wall times of Snakemake benchmark files, and a --quick run writing its CSVs and Markdown table.
+per-rule wall times of Snakemake benchmark files, and benchmarks/gpu_check.sh --quick writing its CSVs, Markdown table and DAG dry run.
 No timing is asserted (times depend on the machine and its load)."""
 import importlib.util
 import math
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import pandas as pd
@@ -135,15 +138,36 @@ def test_machine_info_reads_cpuinfo():
 
 @pytest.fixture(scope="module")
 def quick_run(tmp_path_factory):
-    """One `bench_runtime.py --quick` run (reduced sizes): its CSV folder and Markdown file."""
+    """One `benchmarks/gpu_check.sh --quick --dag dry` run (bench_runtime.py at reduced sizes, doctor, the
+    smoke DAG dry-run) on the CPU: bench_runtime.py's module and the folder holding the script's output."""
     spec = importlib.util.spec_from_file_location("bench_runtime", REPO_ROOT / "benchmarks" / "bench_runtime.py")
     cli = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(cli)
     tmp = tmp_path_factory.mktemp("bench")
-    args = ["--quick", "--device", "cpu", "--threads", "1", "--out-dir", str(tmp / "bench"),
-            "--markdown", str(tmp / "runtime.md"), "--rule-benchmarks", str(tmp / "absent")]
-    assert cli.main(args) == 0
+    env = {**os.environ, "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}"}
+    done = subprocess.run(["bash", str(REPO_ROOT / "benchmarks" / "gpu_check.sh"), "--quick", "--dag", "dry",
+                           "--out", str(tmp / "bench")], capture_output=True, text=True, env=env)
+    assert done.returncode == 0, done.stderr
     return cli, tmp
+
+
+def test_gpu_check_writes_its_folder(quick_run):
+    _, tmp = quick_run
+    out = tmp / "bench"
+    assert {"doctor.txt", "runtime.md", "runtime.csv", "matching.csv", "machine.csv", "dag.txt"} <= \
+        {p.name for p in out.iterdir()}
+    assert "device" in (out / "doctor.txt").read_text()
+    dag = (out / "dag.txt").read_text().splitlines()
+    assert dag[0].startswith("snakemake tables --workflow-profile workflow/profiles/ci -n ") and \
+        dag[0].endswith("--config device=cpu")
+    assert int(dag[1].removeprefix("wall_s: ")) >= 0
+    assert "This was a dry-run" in (out / "dag.log").read_text()  # the DAG resolved in the scratch copy
+
+
+def test_gpu_check_rejects_a_bad_option(tmp_path):
+    done = subprocess.run(["bash", str(REPO_ROOT / "benchmarks" / "gpu_check.sh"), "--dag", "maybe"],
+                          capture_output=True, text=True)
+    assert done.returncode == 2 and "--dag must be full, dry or none, not 'maybe'" in done.stderr
 
 
 def test_quick_run_writes_results(quick_run):
@@ -181,12 +205,12 @@ def test_quick_run_writes_results(quick_run):
 
 def test_quick_run_markdown_and_rerender(quick_run):
     cli, tmp = quick_run
-    text = (tmp / "runtime.md").read_text()
+    text = (tmp / "bench" / "runtime.md").read_text()
     for title in list(runtime.SECTIONS.values()) + ["FLOP floors", "Default run: wall time per rule", "Machine"]:
         assert f"## {title}" in text or f"### {title}" in text
     assert "absent or empty: no per-rule times" in text and "Quick run" in text
     # Re-rendered from the CSVs alone: the same table.
-    assert cli.main(["--from-csv", str(tmp / "bench"), "--rule-benchmarks", str(tmp / "absent"),
+    assert cli.main(["--from-csv", str(tmp / "bench"), "--rule-benchmarks", str(tmp / "bench" / "rules"),
                      "--markdown", str(tmp / "again.md")]) == 0
     assert (tmp / "again.md").read_text() == text
 
