@@ -10,7 +10,10 @@ from cbev.errors import DataError
 # What identifies a measured number (one cell of a table, per seed); every module keys rows by these.
 KEY_COLUMNS = ("dataset", "split", "orientation", "method", "variant", "metric")
 RESULT_COLUMNS = [*KEY_COLUMNS, "value",
-                  "r1p_convention", "labels", "seed", "config_hash", "data_source", "flavour"]
+                  "r1p_convention", "labels", "seed", "config_hash", "data_source", "flavour", "device"]
+# Where a number was measured (cbev.device.describe, and the matching path): recorded, never compared. Result
+# files written before it was recorded read with it empty.
+OPTIONAL_COLUMNS = ("device",)
 
 
 def data_source(config: dict, *datasets: str) -> str:
@@ -35,6 +38,9 @@ def read_results(path: str | Path) -> pd.DataFrame:
         frame = pd.read_csv(path, keep_default_na=False, dtype={"variant": str, "split": str})
     except FileNotFoundError:
         raise DataError("result file not found", path=path) from None
+    for col in OPTIONAL_COLUMNS:
+        if col not in frame.columns:
+            frame[col] = ""
     missing = [c for c in RESULT_COLUMNS if c not in frame.columns]
     if missing:
         raise DataError(f"result CSV lacks column(s) {', '.join(missing)}", path=path, key=missing[0])
@@ -53,11 +59,12 @@ def aggregate_seeds(frame: pd.DataFrame) -> pd.DataFrame:
     deviation) and `n_seeds`; a single-seed frame is returned unchanged."""
     if frame["seed"].astype(str).nunique() <= 1:
         return frame
-    protocol = [c for c in RESULT_COLUMNS if c not in (*KEY_COLUMNS, "value", "seed", "config_hash")]
+    protocol = [c for c in RESULT_COLUMNS if c not in (*KEY_COLUMNS, "value", "seed", "config_hash", "device")]
     groups = frame.groupby([*KEY_COLUMNS, *protocol], sort=False, dropna=False)
     out = groups.agg(value=("value", "mean"), value_std=("value", "std"), n_seeds=("value", "size"),
                      seed=("seed", lambda s: ",".join(str(v) for v in sorted(set(s)))),
-                     config_hash=("config_hash", "first")).reset_index()
+                     config_hash=("config_hash", "first"),
+                     device=("device", lambda s: " | ".join(dict.fromkeys(str(v) for v in s)))).reset_index()
     out["value"] = out["value"].round(4)
     out["value_std"] = out["value_std"].round(4)
     return out[RESULT_COLUMNS + ["value_std", "n_seeds"]]

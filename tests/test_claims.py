@@ -22,7 +22,7 @@ from cbev.results import RESULT_COLUMNS
 REPO = Path(__file__).resolve().parents[1]
 SETTINGS = load_config()["claims"]
 PROTOCOL = {"r1p_convention": "sample4geo", "labels": "corrected", "config_hash": "abc",
-            "data_source": "synthetic", "flavour": "synthetic"}
+            "data_source": "synthetic", "flavour": "synthetic", "device": "cpu (2 threads)"}
 # The aerial-centre guess is no number of the paper: cameras uniform in VIGOR's search region of
 # about 36 m x 36 m lie a median 14 m from its centre.
 CENTRE_M = 14.0

@@ -20,7 +20,7 @@ REPO = Path(__file__).resolve().parents[1]
 TOL = 1e-6                                        # compare.expected of config/config.yaml
 PAPER_TOL = {"recall": 1.0, "position_m": 0.3, "orientation_deg": 0.5, "side_m": 0.5}
 PROTOCOL = {"r1p_convention": "sample4geo", "labels": "corrected", "seed": 0,
-            "config_hash": "0123456789ab", "data_source": "synthetic", "flavour": "smoke"}
+            "config_hash": "0123456789ab", "data_source": "synthetic", "flavour": "smoke", "device": "cpu (2 threads)"}
 # One metric of each direction: recall (higher better), metres and degrees (lower), side (neither).
 ROWS = [
     ("vigor", "same", "known", "cbev", "", "r1", 50.0),
@@ -283,6 +283,19 @@ def test_seeds_are_aggregated_to_mean_and_std():
     assert out["seed"].iloc[0] == "0,1,2"
     single = pd.DataFrame(rows[:1])
     assert aggregate_seeds(single).equals(single)
+    # where each seed ran is kept, each host once, and does not split the cell
+    hosts = pd.DataFrame(rows).assign(device=["host a", "host b", "host a"])
+    out = aggregate_seeds(hosts)
+    assert len(out) == 1 and out["device"].iloc[0] == "host a | host b"
+
+
+def test_result_files_without_the_device_column_still_read(tmp_path):
+    from cbev.results import RESULT_COLUMNS, read_results
+
+    old = frame()[[c for c in RESULT_COLUMNS if c != "device"]]
+    old.to_csv(tmp_path / "old.csv", index=False)
+    read = read_results(tmp_path / "old.csv")
+    assert list(read.columns) == RESULT_COLUMNS and (read["device"] == "").all()
 
 
 def test_rendered_table_shows_mean_and_std_across_seeds():

@@ -36,3 +36,16 @@ def test_training_and_evaluation_twice_give_identical_results(training_world, re
         assert len(log) == 1 + 2  # header and one row per epoch
     assert (run / "eval.csv").read_bytes() == (reference_run / "eval.csv").read_bytes()
     assert len((run / "eval.csv").read_text().splitlines()) > 1
+
+
+def test_result_rows_say_where_they_were_measured(reference_run):
+    import timm
+    import torch
+
+    from cbev.results import read_results
+
+    rows = read_results(reference_run / "eval.csv")
+    versions = f"cpu (1 threads); torch {torch.__version__}, timm {timm.__version__}"
+    assert (rows["device"].str.startswith(versions)).all()
+    # stage 2 reranked on the CPU; which matching path ran is recorded with it
+    assert rows["device"].str.contains("; matching on cpu: (fused CPU kernel|PyTorch path)$").all()

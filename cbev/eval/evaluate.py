@@ -19,10 +19,10 @@ from cbev.data.dataset import ImageDataset, PreparedData, fixed_test_headings
 from cbev.eval.metrics import angle_errors, hit_rate, one_percent_k, recall_at_k, rerank_ranks, rerank_scores
 from cbev.eval.retrieval import retrieve
 from cbev.models.matching import (AerialSpectra, aerial_spectrum, correlate_candidates, match_geometry,
-                                  score_volume, template_spectrum)
+                                  score_volume, template_spectrum, use_native)
 from cbev.models.pose import expected_pose, position_errors_m
 from cbev.results import data_source, result_frame
-from cbev.device import resolve_device
+from cbev.device import describe, resolve_device
 from cbev.models.factory import build_model, embed
 
 RECALL_KS = (1, 5, 10)
@@ -154,7 +154,7 @@ def evaluate(config: dict, prepared: str | Path, setting: Setting, stage1: str |
             raise ValueError("a pose-only evaluation needs a stage-2 model")
         model2, f_aerial, f_bev, mask, match_device = _stage2_maps(stage2, data, setting, rows, refs, headings, device)
         _pose_rows(model2, data, rows, refs, positives, headings, f_aerial, f_bev, mask, add, chunk, match_device)
-        return _finish(out, config, source)
+        return _finish(out, config, source, _where(device, model2, f_aerial, match_device))
 
     model1 = load_model(stage1, device)
     q_emb = embed(model1, data.arrays["pano"], rows, device, headings=headings, desc="embed queries")
@@ -171,7 +171,7 @@ def evaluate(config: dict, prepared: str | Path, setting: Setting, stage1: str |
                 for item in data.queries["semi"].to_numpy()[rows]]
         add("baseline", "hit_rate", hit_rate(cand[:, 0], positives, semi))
     if stage2 is None:
-        return _finish(out, config, source)
+        return _finish(out, config, source, _where(device))
 
     model2, f_aerial, f_bev, mask_dev, match_device = _stage2_maps(stage2, data, setting, rows, refs, headings,
                                                                    device)
@@ -208,7 +208,7 @@ def evaluate(config: dict, prepared: str | Path, setting: Setting, stage1: str |
                    match_device)
     if not setting.variant:
         _name_default_variants(out, config)
-    return _finish(out, config, source)
+    return _finish(out, config, source, _where(device, model2, f_aerial, match_device))
 
 
 def _stage2_maps(stage2: str | Path, data: PreparedData, setting: Setting, rows: np.ndarray, refs: np.ndarray,
@@ -270,8 +270,19 @@ def _pose_rows(model, data, rows, refs, positives, headings, f_aerial, f_bev, ma
         add("cbev", "median_deg", np.median(e))
 
 
-def _finish(rows: list[dict], config: dict, source: str) -> pd.DataFrame:
+def _where(device: torch.device, model2=None, f_aerial: torch.Tensor | None = None,
+           match_device: torch.device | None = None) -> str:
+    """The result rows' `device` provenance: the device and versions, and the path the matching took."""
+    where = describe(device)
+    if model2 is not None:
+        g = match_geometry(f_aerial.shape[-1], model2.l_B, model2.n_t)
+        fused = use_native("auto", g, model2.n_theta, f_aerial.dtype, match_device)
+        where += f"; matching on {match_device.type}: {'fused CPU kernel' if fused else 'PyTorch path'}"
+    return where
+
+
+def _finish(rows: list[dict], config: dict, source: str, device: str) -> pd.DataFrame:
     return result_frame(rows, r1p_convention=config["protocol"]["r1p_convention"],
                         labels=config["datasets"]["vigor"]["labels"], seed=config["seed"],
                         config_hash=config_hash({k: config[k] for k in ("model", "train", "prepare", "eval")}),
-                        data_source=source, flavour=config["flavour"])
+                        data_source=source, flavour=config["flavour"], device=device)
