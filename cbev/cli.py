@@ -17,7 +17,7 @@ from typing import Callable
 from cbev.errors import CbevError, ConfigError
 
 COMMANDS: dict[str, Callable[[argparse.Namespace, dict], int | None]] = {}
-TORCH_COMMANDS = {"train", "evaluate", "figure"}
+TORCH_COMMANDS = {"train", "evaluate", "figure", "localize"}
 
 
 def command(name: str):
@@ -188,6 +188,42 @@ def _evaluate(args: argparse.Namespace, config: dict) -> None:
     print(rows.to_string(index=False))
 
 
+@command("localize")
+def _localize(args: argparse.Namespace, config: dict) -> None:
+    import pandas as pd
+    from tabulate import tabulate
+
+    from cbev.errors import DataError
+    from cbev.inference import load_model, model_info, resolve_device
+    from cbev.io import write_csv
+    from cbev.localize import csv_aerials, load_panorama, localize, vigor_aerials
+
+    info = model_info(args.model)
+    if info["stage"] != "stage2":
+        raise DataError(f"a {info['stage']} model cannot localise; give a stage-2 (C-BEV) model.pt", path=args.model)
+    sizes = config["prepare"]["sizes"][info["dataset"]]
+    aerials = (csv_aerials(args.aerial_csv) if args.aerial_csv else []) + vigor_aerials(args.aerial or [])
+    if not aerials:
+        raise ConfigError("give aerial images (--aerial, VIGOR-named) or a list of them (--aerial-csv)",
+                          key="aerial")
+    device = resolve_device(config["device"])
+    pano = load_panorama(args.pano, tuple(sizes["pano_size"]))
+    results = localize(load_model(args.model, device), pano, aerials, sizes, args.heading, device)
+    table = pd.DataFrame([{"aerial": str(r.aerial.path), "probability": r.probability, "score": r.score,
+                           "lat": r.lat, "lon": r.lon, "heading_deg": r.heading_deg, "east_m": r.east_m,
+                           "north_m": r.north_m} for r in results])
+    print(tabulate(table, headers="keys", tablefmt="github", showindex=False,
+                   floatfmt=("", ".4f", ".3f", ".7f", ".7f", ".1f", ".2f", ".2f")))
+    if args.out_csv:
+        write_csv(table, args.out_csv, float_format="%.8f")
+    if args.out_png:
+        from cbev.report.figures.localization import draw_localization
+        from cbev.report.figures.output import save_figure
+
+        png, pdf = save_figure(draw_localization(pano, results, args.top), args.out_png)
+        print(f"wrote {png} and {pdf}")
+
+
 @command("compare")
 def _compare(args: argparse.Namespace, config: dict) -> int:
     from cbev.report import compare
@@ -315,6 +351,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--logs", nargs="*", default=[], metavar="LOG_CSV",
                    help="the trainings' log.csv files (training_curves; results/models/<setting>/<orientation>/"
                         "<stage>/<variant>/seed<N>/log.csv)")
+    p = sub.add_parser("localize", parents=[common],
+                       help="a panorama against aerial images with a trained C-BEV model: lat / lon, heading, score")
+    p.add_argument("--model", required=True, help="a stage-2 model.pt (results/models/.../stage2/.../model.pt)")
+    p.add_argument("--pano", required=True, help="the street-view panorama (equirectangular, as the model's data)")
+    p.add_argument("--aerial", nargs="*", default=[], help="aerial images named as VIGOR's: satellite_<lat>_<lon>.png")
+    p.add_argument("--aerial-csv", default=None, help="a CSV of aerials: path, lat, lon, side_m")
+    p.add_argument("--heading", type=float, default=None,
+                   help="the camera's heading, degrees clockwise from north (needed by known-orientation models)")
+    p.add_argument("--out-csv", default=None, help="write the poses here, best aerial first")
+    p.add_argument("--out-png", default=None, help="draw the pose probability over the best aerials here (+ PDF)")
+    p.add_argument("--top", type=int, default=3, help="aerials drawn in the PNG")
     p = sub.add_parser("compare", parents=[common],
                        help="our results against the expected or the paper's numbers (exit 1 unless all PASS)")
     p.add_argument("--results", nargs="+", default=[], help="result CSVs (results/data/table*.csv)")

@@ -6,7 +6,7 @@ import pandas as pd
 import torch
 
 from cbev.data.dataset import PreparedData, to_tensor
-from cbev.eval import evaluate
+from cbev.inference import bev_maps
 
 
 class _Encoder:
@@ -27,9 +27,9 @@ def test_maps_fill_one_tensor_in_row_order(monkeypatch):
 
     def no_cat(*a, **k):  # a list of batches plus its concatenation holds every map twice
         raise AssertionError("maps concatenated")
-    monkeypatch.setattr(evaluate.torch, "cat", no_cat)
-    got, mask = evaluate.bev_maps(_Encoder(), data, "aerial_stage2", rows, torch.device("cpu"), batch_size=2)
+    monkeypatch.setattr(torch, "cat", no_cat)
+    got, mask = bev_maps(_Encoder(), data.arrays["aerial_stage2"], rows, torch.device("cpu"), batch_size=2)
     assert mask is None and torch.equal(got, want)
-    f, mask = evaluate.bev_maps(_Encoder(), data, "pano", np.arange(5), torch.device("cpu"),
-                                headings=np.zeros(5), batch_size=3)
+    f, mask = bev_maps(_Encoder(), data.arrays["pano"], np.arange(5), torch.device("cpu"),
+                       headings=np.zeros(5), batch_size=3)
     assert f.shape == (5, 2, 4, 8) and mask.shape == (1, 1, 4, 4)

@@ -14,7 +14,7 @@ from cbev.cli import main
 from cbev.config import load_config, prior_temperature
 from cbev.data.dataset import PreparedData, fixed_test_headings, roll_heading, to_tensor
 from cbev.errors import ConfigError, DataError
-from cbev.eval.evaluate import bev_maps, load_model
+from cbev.inference import bev_maps, load_model
 from cbev.io import torch_save, write_csv
 from cbev.report.figures import FIGURES, make_figure, parse_prepared
 from cbev.report.figures.bev_illustration import pca3
@@ -287,8 +287,8 @@ def test_reranking_examples_match_brute_force(tmp_path, tiny, config):
 
     # Stage 2 by the all-pairs scorer of the model, then Bayes with the stage-1 prior.
     m2 = load_model(tiny["stage2_unknown"], device)
-    f_a, _ = bev_maps(m2, data, "aerial_stage2", refs, device)
-    f_b, mask = bev_maps(m2, data, "pano", r.rows, device, headings=r.headings)
+    f_a, _ = bev_maps(m2, data.arrays["aerial_stage2"], refs, device)
+    f_b, mask = bev_maps(m2, data.arrays["pano"], r.rows, device, headings=r.headings)
     with torch.no_grad():
         s = m2.pair_scores(f_a, f_b, mask.expand(len(r.rows), -1, -1, -1)).double()
     prior = torch.log_softmax(sims.gather(1, order) / prior_temperature(config, tiny["stage1_unknown"]), dim=1)

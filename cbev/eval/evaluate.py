@@ -15,7 +15,7 @@ import torch
 from tqdm import tqdm
 
 from cbev.config import config_hash, prior_temperature
-from cbev.data.dataset import ImageDataset, PreparedData, fixed_test_headings
+from cbev.data.dataset import PreparedData, fixed_test_headings
 from cbev.eval.metrics import angle_errors, hit_rate, one_percent_k, recall_at_k, rerank_ranks, rerank_scores
 from cbev.eval.retrieval import retrieve
 from cbev.models.matching import (AerialSpectra, aerial_spectrum, correlate_candidates, match_geometry,
@@ -23,7 +23,7 @@ from cbev.models.matching import (AerialSpectra, aerial_spectrum, correlate_cand
 from cbev.models.pose import expected_pose, position_errors_m
 from cbev.results import data_source, result_frame
 from cbev.device import describe, resolve_device
-from cbev.models.factory import build_model, embed
+from cbev.inference import bev_maps, embed, load_model
 
 RECALL_KS = (1, 5, 10)
 
@@ -42,15 +42,6 @@ class Setting:
     pose_only: bool = False  # only the pose on matching pairs (Table 7): no retrieval, no reranking
 
 
-def load_model(path: str | Path, device: torch.device) -> torch.nn.Module:
-    payload = torch.load(path, map_location=device, weights_only=True)
-    config = payload["model_config"]  # trained weights follow: no pretrained ones to fetch first
-    config = {**config, "backbone": {**config["backbone"], "pretrained": False}}
-    model = build_model(payload["stage"], config, payload["dataset"], payload["orientation"])
-    model.load_state_dict(payload["model"])
-    return model.to(device).eval()
-
-
 def evaluation_set(data: PreparedData, setting: Setting,
                    seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(query rows, reference rows, each query's positive as a reference position, test headings) of a
@@ -66,28 +57,6 @@ def evaluation_set(data: PreparedData, setting: Setting,
     headings = (fixed_test_headings(len(rows), width, seed) if setting.orientation == "unknown"
                 else np.zeros(len(rows)))
     return rows, refs, positives, headings
-
-
-@torch.no_grad()
-def bev_maps(model, data: PreparedData, array: str, rows: np.ndarray, device, headings=None,
-             batch_size: int = 64, desc: str = "") -> tuple[torch.Tensor, torch.Tensor | None]:
-    """F_A of aerial rows (headings None) or (F_B, mask) of panorama rows, on the CPU.
-
-    The maps are written into one tensor allocated at the first batch: a list of batches and its
-    concatenation would hold them twice (about 2 x 27 GB of F_A for VIGOR at the paper's sizes)."""
-    loader = torch.utils.data.DataLoader(ImageDataset(data.arrays[array], rows, headings), batch_size=batch_size)
-    maps, mask, start = None, None, 0
-    for x in tqdm(loader, desc=desc, leave=False):
-        if headings is None:
-            f = model.encode_aerial(x.to(device))
-        else:
-            f, m = model.encode_pano(x.to(device))
-            mask = m[:1].float().cpu()
-        if maps is None:
-            maps = torch.empty((len(rows), *f.shape[1:]), dtype=torch.float32)
-        maps[start:start + len(f)] = f.float().cpu()
-        start += len(f)
-    return maps, mask
 
 
 def matching_device(device: torch.device, n_aerials: int, channels: int, l_A: int, l_B: int, n_t: int,
@@ -216,8 +185,8 @@ def _stage2_maps(stage2: str | Path, data: PreparedData, setting: Setting, rows:
     """(model, F_A of the references, F_B of the queries, the BEV mask on the matching device, that device).
     The matching runs where the models ran (the GPU when present); the maps stay in host memory."""
     model2 = load_model(stage2, device)
-    f_aerial, _ = bev_maps(model2, data, setting.aerial_stage2, refs, device, desc="F_A")
-    f_bev, mask = bev_maps(model2, data, "pano", rows, device, headings=headings, desc="F_B")
+    f_aerial, _ = bev_maps(model2, data.arrays[setting.aerial_stage2], refs, device, desc="F_A")
+    f_bev, mask = bev_maps(model2, data.arrays["pano"], rows, device, headings=headings, desc="F_B")
     match_device = matching_device(device, len(f_aerial), f_aerial.shape[1], f_aerial.shape[-1], model2.l_B,
                                    model2.n_t)
     return model2, f_aerial, f_bev, mask.to(match_device), match_device

@@ -14,13 +14,13 @@ import torch
 
 from cbev.config import prior_temperature
 from cbev.data.dataset import PreparedData, roll_heading, to_tensor
-from cbev.eval.evaluate import Setting, bev_maps, evaluation_set, load_model
+from cbev.eval.evaluate import Setting, evaluation_set
 from cbev.eval.metrics import rerank_scores
 from cbev.eval.retrieval import retrieve
 from cbev.models.bev_projection import polar_attention
 from cbev.models.matching import score_volume, score_volume_candidates
 from cbev.models.pose import Pose, expected_pose, pose_probability_map
-from cbev.models.factory import embed
+from cbev.inference import bev_maps, embed, load_model
 
 
 @dataclass(frozen=True)
@@ -99,8 +99,9 @@ def rerank_examples(data: PreparedData, stage1: str | Path, stage2: str | Path, 
     model2 = load_model(stage2, device)
     with torch.no_grad():
         uniq, inverse = torch.unique(cand, return_inverse=True)
-        f_aerial, _ = bev_maps(model2, data, "aerial_stage2", test.refs[uniq.numpy()], device)
-        f_bev, mask = bev_maps(model2, data, "pano", test.rows[picked], device, headings=test.headings[picked])
+        f_aerial, _ = bev_maps(model2, data.arrays["aerial_stage2"], test.refs[uniq.numpy()], device)
+        f_bev, mask = bev_maps(model2, data.arrays["pano"], test.rows[picked], device,
+                               headings=test.headings[picked])
         bev = torch.empty(len(picked), k, dtype=torch.float64)
         for i in range(len(picked)):  # one query at a time: k candidate maps can be large
             vol = score_volume_candidates(f_aerial[inverse[i]][None], f_bev[i:i + 1], mask,
@@ -135,8 +136,8 @@ def pose_examples(data: PreparedData, stage2: str | Path, benchmark: str, orient
     test = TestQueries.of(data, benchmark, orientation, seed)
     picked = np.sort(test.sample(n, seed))
     model = load_model(stage2, device)
-    f_aerial, _ = bev_maps(model, data, "aerial_stage2", test.positives[picked], device)
-    f_bev, mask = bev_maps(model, data, "pano", test.rows[picked], device, headings=test.headings[picked])
+    f_aerial, _ = bev_maps(model, data.arrays["aerial_stage2"], test.positives[picked], device)
+    f_bev, mask = bev_maps(model, data.arrays["pano"], test.rows[picked], device, headings=test.headings[picked])
     with torch.no_grad():
         vol = score_volume(f_aerial, f_bev, mask.expand(len(picked), -1, -1, -1), model.n_theta,
                            model.n_t) / model.temperature
