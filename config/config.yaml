@@ -102,13 +102,14 @@ train:
   # query's own surroundings). Epochs are few because every training starts from the pretraining models
   # (section pretrain): a pretrained stage 2's validation R@1 no longer rises after 5 of 8 epochs (measured).
   # Stage 2 then mines (2 random epochs of 8 gave 10.4 % against 7.8 % with 8 random, measured).
-  # Stage 1 from scratch (see pretrain.stages), 16 epochs, until its validation R@1 stops rising: CVACT-Val
-  # validation R@1 6.2 % after 6 epochs, 19.3 % after 10, 38.7 % after 16 (37.9 % at epoch 13).
+  # Stage 1 from scratch (see pretrain.stages), until its validation R@1 stops rising: CVACT-Val
+  # validation R@1 6.2 % after 6 epochs, 19.3 % after 10, 38.7 % after 16 (37.9 % at epoch 13). CVUSA needs 32:
+  # after 16 epochs 2.8 % and rising (1.6 % at epoch 13); after 32, 6.7 % (7.5 % at epoch 26).
   # On VIGOR it trains on north-up pairs (rotate_augmentation; the paper turns both views by k x 90 deg and
   # flips them): with the augmentation it does not even fit its training pairs (median rank of a training
   # query's positive among its city's 256 aerials 90 after 10 epochs, 2 without after 12; validation the same,
   # R@100 among 1,024 39.6 and 37.3 %). On CVACT-Val the augmentation helps: 19.3 % against 15.2 % (10 epochs).
-  stage1: {epochs: 16, random_epochs: 3, batch_size: 32, lr: 1.0e-3, weight_decay: 0.01, warmup_epochs: 1,
+  stage1: {epochs: {vigor: 16, cvusa: 32, cvact: 16}, random_epochs: 3, batch_size: 32, lr: 1.0e-3, weight_decay: 0.01, warmup_epochs: 1,
            mining_every: 2, label_smoothing: 0.1, temperature: 0.2, min_distance_m: 0.0,
            checkpoint_every: 20, rotate_augmentation: {vigor: false, cvusa: true, cvact: true}}
   # Stage 2's temperature is model.stage2.temperature (it scales the pose logits inside the score).

@@ -6,6 +6,7 @@ import json
 import pytest
 
 from cbev.config import load_config
+from cbev.errors import ConfigError
 from cbev.train import trainer
 from cbev.train.sampler import HardNegativeBatchSampler
 
@@ -29,3 +30,17 @@ def test_random_epochs_come_first_then_mining(training_world, reference_run, tmp
     mining = reference_run / "stage1" / "model.pt" if stage == "stage2" else None
     trainer.train(stage, config, training_world.prepared, "same", "known", tmp_path / stage, mining_model=mining)
     assert [seen[e] for e in range(3)] == ["random", "random", mined_source]
+
+
+def test_epochs_can_differ_per_dataset(training_world, tmp_path):
+    """`train.stageN.epochs` as a map: the prepared folder's dataset picks its count (this world is VIGOR)."""
+    overlay = json.loads(json.dumps(training_world.overlay))
+    overlay["train"]["stage1"] = {**overlay["train"]["stage1"], "epochs": {"vigor": 2, "cvusa": 4, "cvact": 4}}
+    config = load_config([SMOKE_CONFIG], overrides=overlay)
+    trainer.train("stage1", config, training_world.prepared, "same", "known", tmp_path / "run")
+    log = (tmp_path / "run" / "log.csv").read_text().splitlines()
+    assert [line.split(",")[0] for line in log[1:]] == ["1", "2"]
+    assert trainer.epochs({"epochs": {"vigor": 1, "cvusa": 3, "cvact": 2}}, "prepared") == 3  # named after none
+    assert trainer.epochs({"epochs": 4}, "cvusa") == 4
+    with pytest.raises(ConfigError, match="epochs"):
+        load_config(overrides={"train": {"stage1": {"epochs": {"kitti": 3}}}})  # no such dataset

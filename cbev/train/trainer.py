@@ -74,6 +74,13 @@ def rotate_augmentation(stage_cfg: dict, dataset: str) -> bool:
     return bool(value.get(dataset, True) if isinstance(value, dict) else value)
 
 
+def epochs(stage_cfg: dict, dataset: str) -> int:
+    """`train.stageN.epochs` for `dataset`: one count for all datasets or one per dataset (a prepared folder
+    that is named after none of them gets the largest)."""
+    value = stage_cfg["epochs"]
+    return int(value.get(dataset, max(value.values())) if isinstance(value, dict) else value)
+
+
 def _collate(items: list[dict]) -> dict:
     return {k: torch.stack([it[k] for it in items]) if torch.is_tensor(items[0][k])
             else torch.tensor([it[k] for it in items]) for k in items[0]}
@@ -156,6 +163,7 @@ def train(stage: str, config: dict, prepared: str | Path, benchmark: str, orient
     out_dir = Path(out_dir)
     data = PreparedData.open(prepared)
     dataset_name = Path(prepared).name
+    n_epochs = epochs(tcfg, dataset_name)
     rows = data.split_rows(benchmark, "train")
     aerial_array = aerial_array or ("aerial_stage1" if stage == "stage1" else "aerial_stage2")
     train_set = PairDataset(data, rows, aerial_array, orientation, augment=True,
@@ -186,7 +194,7 @@ def train(stage: str, config: dict, prepared: str | Path, benchmark: str, orient
         raise ValueError(f"{len(rows)} training queries make no full batch of {tcfg['batch_size']}")
     optimizer = torch.optim.AdamW(model.parameters(), lr=tcfg["lr"], weight_decay=tcfg["weight_decay"])
     scheduler = cosine_with_warmup(optimizer, warmup_steps=int(tcfg["warmup_epochs"] * steps_per_epoch),
-                                   total_steps=tcfg["epochs"] * steps_per_epoch)
+                                   total_steps=n_epochs * steps_per_epoch)
     scorer = PairScorer(stage, model, tcfg.get("temperature", 0.0))  # stage 2: the model's own
     pos_rows = queries["pos"].to_numpy()
 
@@ -251,7 +259,7 @@ def train(stage: str, config: dict, prepared: str | Path, benchmark: str, orient
     # Random batches for the first `random_epochs`: negatives mined on random weights are mostly
     # the query's own surroundings (overlapping tiles), which a net trained from scratch cannot tell apart.
     random_epochs = int(tcfg.get("random_epochs", 0))
-    for epoch in range(start_epoch, tcfg["epochs"]):
+    for epoch in range(start_epoch, n_epochs):
         if epoch < random_epochs:
             if sampler.neighbours is not None:
                 sampler.set_neighbours(None)
@@ -270,7 +278,7 @@ def train(stage: str, config: dict, prepared: str | Path, benchmark: str, orient
         # An epoch resumed inside logs the means over all its batches, as an uninterrupted one does.
         t0 = time.time()
         losses, recalls = (list(resumed_losses), list(resumed_recalls)) if start_batch else ([], [])
-        bar = tqdm(loader, desc=f"{stage} epoch {epoch + 1}/{tcfg['epochs']}", leave=False,
+        bar = tqdm(loader, desc=f"{stage} epoch {epoch + 1}/{n_epochs}", leave=False,
                    disable=not dist_utils.is_main(), initial=start_batch, total=len(batches))
         data_seconds, fetched = 0.0, time.time()
         for i, batch in enumerate(bar, start=start_batch):

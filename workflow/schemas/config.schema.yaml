@@ -32,7 +32,17 @@ $defs:
     required: [epochs, batch_size, lr, weight_decay, warmup_epochs, mining_every, label_smoothing,
                min_distance_m, checkpoint_every]
     properties:
-      epochs: {$ref: "#/$defs/posint"}
+      epochs:
+        description: "training epochs: one count, or one per dataset"
+        oneOf:
+          - {$ref: "#/$defs/posint"}
+          - type: object
+            additionalProperties: false
+            required: [vigor, cvusa, cvact]
+            properties:
+              vigor: {$ref: "#/$defs/posint"}
+              cvusa: {$ref: "#/$defs/posint"}
+              cvact: {$ref: "#/$defs/posint"}
       batch_size: {type: integer, minimum: 2}
       lr: {type: number, exclusiveMinimum: 0}
       weight_decay: {type: number, minimum: 0}
