@@ -68,6 +68,17 @@ def test_smoke_dag_end_to_end(tmp_path):
     for figure in ("vigor_samples.png", "summary_bars.png", "reranking_examples.pdf", "pose_maps.png",
                    "bev_illustration.png", "dataset_maps.png", "training_curves.png"):
         assert (work / "figures" / figure).stat().st_size > 1000
+    # Changing a stage-2 setting reruns the stage-2 trainings and what follows, not the worlds, their
+    # preparation or any stage-1 training (each job's params hold only the config it reads).
+    overlay = work / "stage2_epochs.yaml"
+    overlay.write_text("train:\n  stage2:\n    epochs: 3\n")
+    plan = _snakemake(["-n", "tables", "--workflow-profile", "workflow/profiles/ci", "--configfile",
+                       "config/smoke.yaml", str(overlay)], work, timeout=300)
+    assert plan.returncode == 0, plan.stderr[-3000:]
+    planned = plan.stdout + plan.stderr
+    assert "stage=stage2" in planned
+    for untouched in ("stage=stage1", "rule synthesize", "rule prepare", "localrule synthesize"):
+        assert untouched not in planned, untouched
 
 
 ODD_NAME = "run data (2021) $(touch PWNED)"

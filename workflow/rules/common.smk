@@ -87,15 +87,25 @@ def init_model(wildcards):
 PRETRAIN = f"{DATA}/pretrain"  # the pretraining world (synthetic stand-in for ImageNet weights) and its arrays
 
 
-def pretrain_config_json(stage):
-    """A pretraining job's config: the run's, with the pretraining world and pretrain.<stage>'s epochs."""
+def _job_json(merged, keys, stage=None):
+    """The sections of `merged` a job reads, as JSON. A stage-1 training's `train` leaves out stage 2's
+    settings, so that changing stage 2 reruns no stage-1 training (nor the world generation)."""
+    out = {k: merged[k] for k in keys}
+    if stage == "stage1" and "train" in out:
+        out["train"] = {k: v for k, v in out["train"].items() if k != "stage2"}
+    return json.dumps(out, sort_keys=True, separators=(",", ":"))
+
+
+def pretrain_config_json(stage, keys=None):
+    """A pretraining job's config: the run's, with the pretraining world and pretrain.<stage>'s epochs
+    (only `keys` of it: the world's generation and preparation read a few sections)."""
     pre = config["pretrain"]
     merged = deep_merge(config, {"seed": pre["seed"], "train": {stage: pre[stage]},
                                  "datasets": {"vigor": {"root": f"{PRETRAIN}/synthetic/vigor"}},
                                  "synthetic": {"seed": pre["seed"], "vigor": pre.get("vigor", {})}})
-    keys = ("flavour", "seed", "device", "data_dir", "datasets", "synthetic", "protocol", "model", "train",
-            "eval", "prepare")
-    return json.dumps({k: merged[k] for k in keys}, sort_keys=True, separators=(",", ":"))
+    keys = keys or ("flavour", "seed", "device", "data_dir", "datasets", "synthetic", "protocol", "model", "train",
+                    "eval", "prepare")
+    return _job_json(merged, keys, stage)
 
 
 def launcher_gpus():
@@ -140,7 +150,7 @@ def variant_config_json(variant, stage, seed):
     merged = deep_merge(config, variant_overlay(config, variant, stage))
     merged["seed"] = int(seed)
     keys = ("flavour", "seed", "device", "datasets", "protocol", "model", "train", "eval", "prepare")
-    return json.dumps({k: merged[k] for k in keys}, sort_keys=True, separators=(",", ":"))
+    return _job_json(merged, keys, stage)
 
 
 def result_labels(train, test):

@@ -6,7 +6,7 @@ rule synthesize_pretrain_world:
     output:
         directory(f"{PRETRAIN}/synthetic/vigor"),
     params:
-        cfg=pretrain_config_json("stage1"),
+        cfg=pretrain_config_json("stage1", ("synthetic",)),
     log:
         "logs/pretrain_synthesize.log",
     benchmark:
@@ -26,7 +26,7 @@ rule prepare_pretrain_world:
         arrays=expand(f"{PRETRAIN}/prepared/vigor/{{name}}.npy", name=ARRAY_NAMES),
     params:
         out=lambda wc, output: str(Path(output.queries).parent),
-        cfg=pretrain_config_json("stage1"),
+        cfg=pretrain_config_json("stage1", ("seed", "data_dir", "datasets", "prepare")),
     threads: 2
     resources:
         mem_mb=8000,
