@@ -365,7 +365,7 @@ def train_step_seconds(stage: str, config: dict, aerial_px: int, pano_hw: tuple[
     both encoders, the stage's contrastive loss, backward, AdamW), on random images of the given sizes."""
     from cbev.train.distributed import distributed_symmetric_infonce
     from cbev.models.factory import build_model
-    from cbev.train.trainer import PairScorer
+    from cbev.train.losses import PairScorer
 
     device = torch.device(device)
     tcfg = config["train"][stage]

@@ -63,3 +63,25 @@ def in_batch_recall_at_1(logits: Tensor) -> float:
     positive = logits.diagonal().unsqueeze(1)
     rank = (logits > positive).sum(dim=1)
     return (rank == 0).float().mean().item()
+
+
+class PairScorer:
+    """Pair scores of a stage: (queries' outputs, aerials' outputs) -> (n_q, n_a) logits."""
+
+    def __init__(self, stage: str, model: torch.nn.Module, temperature: float) -> None:
+        self.stage, self.model, self.temperature = stage, model, temperature
+        self.mask = None
+
+    def encode(self, batch: dict, device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
+        pano, aerial = batch["pano"].to(device), batch["aerial"].to(device)
+        if self.stage == "stage1":
+            return self.model(pano), self.model(aerial)
+        f_bev, self.mask, f_aerial = self.model(pano, aerial)  # through DDP's forward, or no gradient sync
+        return f_bev, f_aerial
+
+    def __call__(self, q: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+        if self.stage == "stage1":
+            return similarity_logits(q, a, self.temperature)
+        net = self.model.module if hasattr(self.model, "module") else self.model
+        mask = self.mask[:1].expand(q.shape[0], -1, -1, -1)
+        return net.pair_scores(a.float(), q.float(), mask.float())

@@ -28,7 +28,7 @@ from cbev.models.factory import build_model, embed
 from cbev.train import distributed as dist_utils
 from cbev.train.checkpoint import latest_checkpoint, load_checkpoint, save_checkpoint
 from cbev.train.job_identity import job_digest
-from cbev.train.losses import in_batch_recall_at_1, similarity_logits
+from cbev.train.losses import PairScorer, in_batch_recall_at_1
 from cbev.train.sampler import HardNegativeBatchSampler
 from cbev.train.schedule import cosine_with_warmup
 from cbev.train.validation import Validator, not_measured, preserved_rng
@@ -84,28 +84,6 @@ def epochs(stage_cfg: dict, dataset: str) -> int:
 def _collate(items: list[dict]) -> dict:
     return {k: torch.stack([it[k] for it in items]) if torch.is_tensor(items[0][k])
             else torch.tensor([it[k] for it in items]) for k in items[0]}
-
-
-class PairScorer:
-    """Pair scores of a stage: (queries' outputs, aerials' outputs) -> (n_q, n_a) logits."""
-
-    def __init__(self, stage: str, model: torch.nn.Module, temperature: float) -> None:
-        self.stage, self.model, self.temperature = stage, model, temperature
-        self.mask = None
-
-    def encode(self, batch: dict, device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
-        pano, aerial = batch["pano"].to(device), batch["aerial"].to(device)
-        if self.stage == "stage1":
-            return self.model(pano), self.model(aerial)
-        f_bev, self.mask, f_aerial = self.model(pano, aerial)  # through DDP's forward, or no gradient sync
-        return f_bev, f_aerial
-
-    def __call__(self, q: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
-        if self.stage == "stage1":
-            return similarity_logits(q, a, self.temperature)
-        net = self.model.module if hasattr(self.model, "module") else self.model
-        mask = self.mask[:1].expand(q.shape[0], -1, -1, -1)
-        return net.pair_scores(a.float(), q.float(), mask.float())
 
 
 def _load_init(net: torch.nn.Module, path: str | Path, stage: str, device: torch.device,
