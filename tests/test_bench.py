@@ -1,5 +1,6 @@
 """The runtime benchmark's pieces: FLOP floors and the paper's estimate against hand-computed values, the
-per-rule wall times of Snakemake benchmark files, and benchmarks/gpu_check.sh --quick writing its CSVs, Markdown table and DAG dry run.
+per-rule wall times of Snakemake benchmark files, and benchmarks/gpu_check.sh --quick writing its CSVs,
+Markdown table and DAG dry run.
 No timing is asserted (times depend on the machine and its load)."""
 import importlib.util
 import math

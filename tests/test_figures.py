@@ -218,7 +218,8 @@ def write_log(root: Path, train: str, orientation: str, stage: str, variant: str
 
 def test_training_curves(tmp_path, config):
     root = tmp_path / "results" / "models"
-    logs = [write_log(root, "vigor-same", o, st, "default") for o in ("known", "unknown") for st in ("stage1", "stage2")]
+    logs = [write_log(root, "vigor-same", o, st, "default")
+            for o in ("known", "unknown") for st in ("stage1", "stage2")]
     logs += [write_log(root, "vigor-same", "known", "stage2", "stride8"),
              write_log(root, "vigor-same", "known", "stage2", "default", seed=1),
              write_log(root, "cvact-val", "known", "stage1", "metric19", validated=False),

@@ -49,7 +49,8 @@ def test_localising_files_reproduces_evaluation_and_labels(world):
         assert np.array_equal(pano, data.arrays["pano"][i])
         [found] = localize(model, pano, vigor_aerials([root / data.references["path"][pos]]), sizes, 0.0)
         assert np.array_equal(found.image, data.arrays["aerial_stage2"][pos])
-        assert found.m_per_px == pytest.approx(data.references["m_per_px_stage2"][pos], rel=1e-9)  # the CSV keeps 12 digits
+        # references.csv keeps 12 digits
+        assert found.m_per_px == pytest.approx(data.references["m_per_px_stage2"][pos], rel=1e-9)
         # the pose evaluation reads from the prepared arrays
         f_a, _ = bev_maps(model, data.arrays["aerial_stage2"], np.array([pos]), torch.device("cpu"))
         f_b, mask = bev_maps(model, data.arrays["pano"], np.array([i]), torch.device("cpu"), headings=np.zeros(1))

@@ -118,7 +118,8 @@ class PairDataset(Dataset):
         self.colour_jitter, self.rotate = colour_jitter, rotate
         self.epoch = 0
         width = self.pano.shape[2]
-        self.headings = fixed_test_headings(len(self.rows), width, seed) if mode == "unknown" else np.zeros(len(self.rows))
+        self.headings = (fixed_test_headings(len(self.rows), width, seed) if mode == "unknown"
+                         else np.zeros(len(self.rows)))
 
     def set_epoch(self, epoch: int) -> None:
         self.epoch = epoch

@@ -1,4 +1,5 @@
-"""Retrieval and pose metrics (the protocol of the README's Method section) and the two-stage reranking of stage-1 candidates.
+"""Retrieval and pose metrics (the protocol of the README's Method section) and the two-stage reranking of
+stage-1 candidates.
 
 Conventions: a query's rank is the number of references strictly more similar than its positive, so R@k
 hits when rank < k. Recall and hit rate are percentages. Pose errors are computed on matching pairs only.

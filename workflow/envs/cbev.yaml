@@ -84,6 +84,7 @@ dependencies:
       - referencing==0.37.0
       - requests==2.34.2
       - rpds-py==2026.9.1
+      - ruff==0.17.8
       - safetensors==0.8.0
       - scipy==1.17.1
       - smart_open==7.7.1
