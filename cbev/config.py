@@ -12,8 +12,21 @@ import yaml
 from cbev.errors import ConfigError
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
-SCHEMA_PATH = REPO_ROOT / "workflow" / "schemas" / "config.schema.yaml"
-DEFAULT_CONFIG = REPO_ROOT / "config" / "config.yaml"
+
+
+def checkout_path(relative: str) -> Path:
+    """A file of the repository (config, schema, published numbers): in the package's own checkout (an
+    editable install), else in the working directory (an installed package run from a checkout, as the
+    workflow runs it); the package's own path when neither has it, for the error to name."""
+    own = REPO_ROOT / relative
+    if own.exists():
+        return own
+    here = Path.cwd() / relative
+    return here if here.exists() else own
+
+
+SCHEMA_PATH = checkout_path("workflow/schemas/config.schema.yaml")
+DEFAULT_CONFIG = checkout_path("config/config.yaml")
 
 
 def deep_merge(base: dict, overlay: dict) -> dict:
@@ -114,6 +127,10 @@ def load_config(paths: Iterable[str | Path] = (), overrides: dict | None = None,
     `consistency=False` skips the checks across sections: the workflow passes each job only the
     sections it reads (on top of the defaults), having checked the whole config when it was parsed.
     """
+    if with_default and not DEFAULT_CONFIG.exists():
+        raise ConfigError("default config not found: run from a checkout of the repository (an installed package "
+                          "reads config/, workflow/schemas/ and results/published.csv from the working directory)",
+                          path=DEFAULT_CONFIG)
     config: dict[str, Any] = read_yaml(DEFAULT_CONFIG) if with_default else {}
     names = [str(DEFAULT_CONFIG)] if with_default else []
     for path in paths:

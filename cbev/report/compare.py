@@ -29,6 +29,7 @@ from typing import Iterable, Literal
 import pandas as pd
 from tabulate import tabulate
 
+from cbev.config import checkout_path
 from cbev.errors import ConfigError, DataError
 from cbev.io import write_csv, write_text
 from cbev.report.published import DEFAULT_PATH as PUBLISHED_PATH, load_published
@@ -56,7 +57,7 @@ METRIC_KINDS: dict[str, str] = {
 _SLACK = 1e-9
 
 ReferenceKind = Literal["paper", "expected"]
-EXPECTED_DIR = Path(__file__).resolve().parents[2] / "tests" / "expected"
+EXPECTED_DIR = checkout_path("tests/expected")
 
 
 @dataclass

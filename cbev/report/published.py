@@ -29,6 +29,7 @@ from pathlib import Path
 
 import pandas as pd
 
+from cbev.config import checkout_path
 from cbev.errors import DataError
 
 COLUMNS = ("table", "method", "dataset", "split", "orientation", "variant", "metric", "value")
@@ -51,7 +52,7 @@ VOCABULARY: dict[str, frozenset[str]] = {
 }
 PERCENT_METRICS = frozenset({"r1", "r5", "r10", "r1p"})
 
-DEFAULT_PATH = Path(__file__).resolve().parents[2] / "results" / "published.csv"
+DEFAULT_PATH = checkout_path("results/published.csv")
 
 
 def load_published(path: str | Path = DEFAULT_PATH) -> pd.DataFrame:

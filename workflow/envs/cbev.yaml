@@ -87,6 +87,7 @@ dependencies:
       - ruff==0.17.8
       - safetensors==0.8.0
       - scipy==1.17.1
+      - setuptools==84.2.1
       - smart_open==7.7.1
       - smmap==5.0.3
       - snakemake==9.27.1
