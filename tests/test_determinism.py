@@ -48,4 +48,4 @@ def test_result_rows_say_where_they_were_measured(reference_run):
     versions = f"cpu (1 threads); torch {torch.__version__}, timm {timm.__version__}"
     assert (rows["device"].str.startswith(versions)).all()
     # stage 2 reranked on the CPU; which matching path ran is recorded with it
-    assert rows["device"].str.contains("; matching on cpu: (fused CPU kernel|PyTorch path)$").all()
+    assert rows["device"].str.contains("; matching on cpu: (?:fused CPU kernel|PyTorch path)$").all()
