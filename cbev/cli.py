@@ -14,7 +14,7 @@ import sys
 from pathlib import Path
 from typing import Callable
 
-from cbev.errors import CbevError, ConfigError
+from cbev.errors import CbevError, ConfigError, DataError
 
 COMMANDS: dict[str, Callable[[argparse.Namespace, dict], int | None]] = {}
 TORCH_COMMANDS = {"train", "evaluate", "figure", "localize"}
@@ -193,7 +193,6 @@ def _localize(args: argparse.Namespace, config: dict) -> None:
     import pandas as pd
     from tabulate import tabulate
 
-    from cbev.errors import DataError
     from cbev.inference import load_model, model_info, resolve_device
     from cbev.io import write_csv
     from cbev.localize import csv_aerials, load_panorama, localize, vigor_aerials

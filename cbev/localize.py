@@ -23,7 +23,7 @@ from PIL import Image, UnidentifiedImageError
 from cbev import geo
 from cbev.data.dataset import roll_heading
 from cbev.data.prepare import crop_or_pad_offset, metric_scale, resize_metric, resize_plain
-from cbev.data.vigor import NATIVE_PX, ZOOM, parse_aerial_names
+from cbev.data.vigor import ZOOM, parse_aerial_names, tile_side_m
 from cbev.errors import DataError
 from cbev.inference import bev_maps
 from cbev.models.matching import score_volume
@@ -68,7 +68,7 @@ def vigor_aerials(paths: list[str | Path]) -> list[Aerial]:
         if not p.is_file():
             raise DataError("aerial image not found", path=p)
     lat, lon = parse_aerial_names([p.name for p in paths])
-    side = NATIVE_PX * np.asarray(geo.metres_per_pixel(lat, ZOOM))
+    side = tile_side_m(lat)
     return [Aerial(p, float(a), float(o), float(s)) for p, a, o, s in zip(paths, lat, lon, side)]
 
 

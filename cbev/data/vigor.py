@@ -185,6 +185,11 @@ def side_lengths_m(satellite_names: Sequence[str]) -> np.ndarray:
     return NATIVE_PX * np.asarray(geo.metres_per_pixel(lat, ZOOM))
 
 
+def tile_side_m(lat: np.ndarray | float) -> np.ndarray | float:
+    """Ground side of a VIGOR aerial centred at latitude `lat`: 640 native pixels at zoom 20."""
+    return NATIVE_PX * np.asarray(geo.metres_per_pixel(lat, ZOOM))
+
+
 def detect_layout(root: str | Path) -> str:
     """'official' ({City}/panorama, {City}/satellite) or 'sample4geo' (ground/{City}, satellite/{City})."""
     root = Path(root)
@@ -245,7 +250,7 @@ def load_vigor(root: str | Path, labels: str = "corrected") -> DatasetIndex:
         ref_parts.append(pd.DataFrame({
             "name": sat_names, "path": [f"{sat_dir}/{n}" for n in sat_names], "lat": lat, "lon": lon,
             "city": city, "zoom": ZOOM, "native_px": NATIVE_PX, "m_per_px": m_per_px,
-            "side_m": NATIVE_PX * m_per_px,
+            "side_m": tile_side_m(lat),
             "train_same": True, "test_same": True,
             "train_cross": city in CROSS_TRAIN_CITIES, "test_cross": city in CROSS_TEST_CITIES,
         }))

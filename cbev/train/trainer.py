@@ -67,18 +67,21 @@ def _stage_keys(stage: str) -> Iterator[None]:
         raise ConfigError(exc.message, key=f"train.{stage}.{exc.key}" if exc.key else None) from None
 
 
+def _per_dataset(value, dataset: str, default):
+    """A `train.stageN` value: one for all datasets, or a map with one per dataset (`default` for a prepared
+    folder named after none of them)."""
+    return value.get(dataset, default) if isinstance(value, dict) else value
+
+
 def rotate_augmentation(stage_cfg: dict, dataset: str) -> bool:
-    """`train.stageN.rotate_augmentation` for `dataset`: one boolean for all datasets or one per dataset
-    (a prepared folder that is named after none of them rotates, as the paper does)."""
-    value = stage_cfg.get("rotate_augmentation", True)
-    return bool(value.get(dataset, True) if isinstance(value, dict) else value)
+    """`train.stageN.rotate_augmentation` for `dataset` (a folder named after no dataset rotates, as the paper)."""
+    return bool(_per_dataset(stage_cfg.get("rotate_augmentation", True), dataset, True))
 
 
 def epochs(stage_cfg: dict, dataset: str) -> int:
-    """`train.stageN.epochs` for `dataset`: one count for all datasets or one per dataset (a prepared folder
-    that is named after none of them gets the largest)."""
+    """`train.stageN.epochs` for `dataset` (a folder named after no dataset gets the largest count)."""
     value = stage_cfg["epochs"]
-    return int(value.get(dataset, max(value.values())) if isinstance(value, dict) else value)
+    return int(_per_dataset(value, dataset, max(value.values()) if isinstance(value, dict) else value))
 
 
 def _collate(items: list[dict]) -> dict:
