@@ -193,6 +193,7 @@ def _localize(args: argparse.Namespace, config: dict) -> None:
     import pandas as pd
     from tabulate import tabulate
 
+    from cbev.config import pose_temperature
     from cbev.inference import load_model, model_info, resolve_device
     from cbev.io import write_csv
     from cbev.localize import csv_aerials, load_panorama, localize, vigor_aerials
@@ -207,7 +208,8 @@ def _localize(args: argparse.Namespace, config: dict) -> None:
                           key="aerial")
     device = resolve_device(config["device"])
     pano = load_panorama(args.pano, tuple(sizes["pano_size"]))
-    results = localize(load_model(args.model, device), pano, aerials, sizes, args.heading, device)
+    results = localize(load_model(args.model, device), pano, aerials, sizes, args.heading, device,
+                       pose_temperature(config))
     table = pd.DataFrame([{"aerial": str(r.aerial.path), "probability": r.probability, "score": r.score,
                            "lat": r.lat, "lon": r.lon, "heading_deg": r.heading_deg, "east_m": r.east_m,
                            "north_m": r.north_m} for r in results])

@@ -166,3 +166,10 @@ def prior_temperature(config: dict, stage1_model: str | Path | None = None) -> f
         fitted = torch.load(stage1_model, map_location="cpu", weights_only=True).get("prior_temperature")
         return trained if fitted is None else float(fitted)
     return float(value)
+
+
+def pose_temperature(config: dict) -> float:
+    """Temperature of the softmax over the pose hypotheses whose weighted mean is the pose
+    (`eval.pose_temperature`): a number, or null for the one stage 2 trains at (the paper's readout)."""
+    value = config.get("eval", {}).get("pose_temperature")
+    return float(config["model"]["stage2"]["temperature"] if value is None else value)

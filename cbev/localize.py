@@ -137,13 +137,15 @@ def load_aerial(aerial: Aerial, m_per_px: float, out_px: int) -> tuple[np.ndarra
 
 @torch.no_grad()
 def localize(model: torch.nn.Module, pano: np.ndarray, aerials: list[Aerial], sizes: dict,
-             heading_deg: float | None = None, device: torch.device | str = "cpu") -> list[Localization]:
+             heading_deg: float | None = None, device: torch.device | str = "cpu",
+             pose_temperature: float | None = None) -> list[Localization]:
     """The camera of `pano` (uint8 (H, W, 3) at the model's size) on each aerial, best first.
 
     sizes: the model's dataset sizes (config prepare.sizes.<dataset>: aerial_px, stage2_m_per_px).
     heading_deg: the camera's heading when known (the panorama is turned north-up and, for a model trained
     with unknown orientation, only the north-up slice of its volume is read); None: a model trained with
     known orientation cannot localise (it has no heading hypotheses) and says so.
+    pose_temperature: the pose readout's (config eval.pose_temperature); None: the model's own.
     """
     device = torch.device(device)
     if not aerials:
@@ -158,11 +160,12 @@ def localize(model: torch.nn.Module, pano: np.ndarray, aerials: list[Aerial], si
     f_aerial, _ = bev_maps(model, images, np.arange(len(images)), device)
     f_bev, mask = bev_maps(model, north_up[None], np.zeros(1, dtype=np.int64), device, headings=np.zeros(1))
     n = len(images)
-    vol = score_volume(f_aerial, f_bev.expand(n, -1, -1, -1), mask.expand(n, -1, -1, -1), model.n_theta,
-                       model.n_t).double() / model.temperature
+    raw = score_volume(f_aerial, f_bev.expand(n, -1, -1, -1), mask.expand(n, -1, -1, -1), model.n_theta,
+                       model.n_t).double()
     if heading_deg is not None:
-        vol = vol[:, :1]  # the north-up slice: heading 0 of the turned panorama
-    scores = torch.logsumexp(vol.flatten(1), dim=1)
+        raw = raw[:, :1]  # the north-up slice: heading 0 of the turned panorama
+    scores = torch.logsumexp(raw.flatten(1) / model.temperature, dim=1)
+    vol = raw / (pose_temperature or model.temperature)
     probs = torch.softmax(scores, dim=0)
     l_A = f_aerial.shape[-1]
     stride = out_px / l_A

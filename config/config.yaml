@@ -126,6 +126,13 @@ eval:
   # finishes (cbev/train/calibration.py); null: train.stage1.temperature; or a number. At the training
   # temperature a VIGOR stage 1 near chance (validation R@1 0-1 %) lowered C-BEV's R@1 from 10.4 % to 7.8 %.
   prior_temperature: validation
+  # The pose is the softmax-weighted mean of the hypotheses (the paper's readout) at this temperature; null:
+  # model.stage2.temperature (0.01). With unknown orientation a model unsure of the heading spreads the
+  # softmax over several headings, and their translations average towards the aerial's centre. Measured on
+  # the validation queries of the training cities (VIGOR same / cross, median position error, m):
+  # T 0.01: known 2.23 / 2.02, unknown 5.25 / 3.62; T 0.005: 2.16 / 2.11, 3.37 / 2.94; 0.0025: 2.31 / 2.18,
+  # 3.28 / 2.83; the single best hypothesis: 2.40 / 2.35, 3.27 / 2.91.
+  pose_temperature: 0.005
   rerank_chunk: 8         # queries per reranking batch
 
 compare:

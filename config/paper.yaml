@@ -31,7 +31,8 @@ model:
     n_theta_unknown: 32
     temperature: 0.01
     normalize: global            # both maps L2-normalised globally, as the paper states
-eval: {prior_temperature: null}   # the prior at the temperature stage 1 was trained at (the paper's 0.01)
+eval: {prior_temperature: null,   # the prior at the temperature stage 1 was trained at (the paper's 0.01)
+       pose_temperature: null}    # the pose read off at the training temperature (the paper's)
 pretrain: {enabled: false}        # the paper's backbones start from timm's ImageNet weights
 train:
   num_workers: 8

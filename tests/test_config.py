@@ -58,3 +58,17 @@ def test_prior_temperature_follows_stage1_unless_set():
     assert prior_temperature(config) == config["train"]["stage1"]["temperature"]
     assert load_config(["config/paper.yaml"])["eval"]["prior_temperature"] is None
     assert prior_temperature(load_config(overrides={"eval": {"prior_temperature": 0.2}})) == 0.2
+
+
+def test_pose_temperature_follows_stage2_unless_set():
+    from cbev.config import pose_temperature
+
+    config = load_config(overrides={"eval": {"pose_temperature": None}})
+    assert pose_temperature(config) == config["model"]["stage2"]["temperature"]
+    paper = load_config(["config/paper.yaml"])
+    assert paper["eval"]["pose_temperature"] is None  # the paper reads the pose off at its training temperature
+    assert pose_temperature(paper) == paper["model"]["stage2"]["temperature"] == 0.01
+    assert pose_temperature(load_config(overrides={"eval": {"pose_temperature": 0.004}})) == 0.004
+    with pytest.raises(ConfigError) as err:
+        load_config(overrides={"eval": {"pose_temperature": 0.0}})
+    assert err.value.key == "eval.pose_temperature"

@@ -84,6 +84,32 @@ def test_candidates_are_ranked_and_a_given_heading_turns_the_panorama(world):
         assert a.heading_deg == heading
 
 
+def test_the_pose_readout_temperature_moves_the_pose_but_not_the_scores(world):
+    """eval.pose_temperature only changes which softmax the pose is the mean of: a colder one gives the pose of
+    expected_pose at that temperature (a hot one pulls it towards the centre of the hypothesis grid)."""
+    data, root, model, sizes = world
+    i = int(_test_rows(data)[1])
+    q = data.queries.iloc[i]
+    pos = int(q["pos"])
+    pano = load_panorama(root / q["path"], tuple(sizes["pano_size"]))
+    aerials = vigor_aerials([root / data.references["path"][pos]])
+    default = localize(model, pano, aerials, sizes, 0.0)[0]
+    f_a, _ = bev_maps(model, data.arrays["aerial_stage2"], np.array([pos]), torch.device("cpu"))
+    f_b, mask = bev_maps(model, data.arrays["pano"], np.array([i]), torch.device("cpu"), headings=np.zeros(1))
+    with torch.no_grad():
+        raw = score_volume(f_a, f_b, mask, model.n_theta, model.n_t).double()
+    stride = data.arrays["aerial_stage2"].shape[1] / f_a.shape[-1]
+    centre = (expected_pose(torch.zeros_like(raw), f_a.shape[-1], model.l_B).row.item() + 0.5) * stride
+    for t in (model.temperature / 4, model.temperature * 100):
+        found = localize(model, pano, aerials, sizes, 0.0, pose_temperature=t)[0]
+        pose = expected_pose(raw / t, f_a.shape[-1], model.l_B)
+        want = ((pose.row.item() + 0.5) * stride, (pose.col.item() + 0.5) * stride)
+        assert found.camera_px == pytest.approx(want, abs=1e-6)
+        assert (found.score, found.probability) == (default.score, default.probability)
+    hot = localize(model, pano, aerials, sizes, 0.0, pose_temperature=1e6)[0]
+    assert hot.camera_px == pytest.approx((centre, centre), abs=1e-3)
+
+
 def test_known_orientation_model_needs_a_heading(world):
     data, root, model, sizes = world
     q = data.queries.iloc[int(_test_rows(data)[0])]

@@ -14,7 +14,7 @@ import pandas as pd
 import torch
 from tqdm import tqdm
 
-from cbev.config import config_hash, prior_temperature
+from cbev.config import config_hash, pose_temperature, prior_temperature
 from cbev.data.dataset import PreparedData, fixed_test_headings
 from cbev.eval.metrics import angle_errors, hit_rate, one_percent_k, recall_at_k, rerank_ranks, rerank_scores
 from cbev.eval.retrieval import retrieve
@@ -122,7 +122,8 @@ def evaluate(config: dict, prepared: str | Path, setting: Setting, stage1: str |
         if stage2 is None:
             raise ValueError("a pose-only evaluation needs a stage-2 model")
         model2, f_aerial, f_bev, mask, match_device = _stage2_maps(stage2, data, setting, rows, refs, headings, device)
-        _pose_rows(model2, data, rows, refs, positives, headings, f_aerial, f_bev, mask, add, chunk, match_device)
+        _pose_rows(model2, data, rows, refs, positives, headings, f_aerial, f_bev, mask, add, chunk, match_device,
+                   pose_temperature(config))
         return _finish(out, config, source, _where(device, model2, f_aerial, match_device))
 
     model1 = load_model(stage1, device)
@@ -174,7 +175,7 @@ def evaluate(config: dict, prepared: str | Path, setting: Setting, stage1: str |
                 recalls("cbev", ranks, "prior" if use_prior else "noprior")
     if setting.dataset == "vigor":
         _pose_rows(model2, data, rows, refs, positives, headings, f_aerial, f_bev, mask_dev, add, chunk,
-                   match_device)
+                   match_device, pose_temperature(config))
     if not setting.variant:
         _name_default_variants(out, config)
     return _finish(out, config, source, _where(device, model2, f_aerial, match_device))
@@ -210,16 +211,16 @@ def _name_default_variants(out: list[dict], config: dict) -> None:
 
 
 def _pose_rows(model, data, rows, refs, positives, headings, f_aerial, f_bev, mask, add, chunk,
-               device: torch.device) -> None:
+               device: torch.device, temperature: float) -> None:
     """Pose errors on matching pairs (query vs its positive), and those of a guess at the aerial centre;
-    the matching runs on `device`, where `mask` is."""
+    the matching runs on `device`, where `mask` is; the pose is read off at `temperature`."""
     l_A, stride = f_aerial.shape[-1], data.arrays["aerial_stage2"].shape[1] / f_aerial.shape[-1]
     preds = []
     for start in range(0, len(rows), chunk):
         sl = slice(start, start + chunk)
         fb = f_bev[sl].to(device)
         vol = score_volume(f_aerial[positives[sl]].to(device), fb, mask.expand(len(fb), -1, -1, -1),
-                           model.n_theta, model.n_t) / model.temperature
+                           model.n_theta, model.n_t) / temperature
         preds.append(expected_pose(vol, l_A, model.l_B))
     row = torch.cat([p.row for p in preds]).cpu().numpy()
     col = torch.cat([p.col for p in preds]).cpu().numpy()

@@ -20,6 +20,7 @@ import torch
 from torch.utils.data import DataLoader
 from tqdm import tqdm
 
+from cbev.config import pose_temperature
 from cbev.data.dataset import PairDataset, PreparedData
 from cbev.device import resolve_device
 from cbev.errors import CbevError, ConfigError
@@ -233,7 +234,7 @@ def train(stage: str, config: dict, prepared: str | Path, benchmark: str, orient
     # Validation runs on rank 0 (the other ranks receive its numbers) and draws no training randomness.
     validate = bool(config["train"]["validate"])
     validator = (Validator.build(stage, data, benchmark, orientation, aerial_array,
-                                 int(config["train"]["val_queries"]), seed, device)
+                                 int(config["train"]["val_queries"]), seed, device, pose_temperature(config))
                  if validate and dist_utils.is_main() else None)
     every = int(tcfg["mining_every"])
 

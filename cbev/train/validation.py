@@ -118,10 +118,12 @@ class Validator:
     candidates: np.ndarray       # aerials they are ranked against (rows of references.csv)
     positives: np.ndarray        # each query's positive as an index into `candidates`
     pose_columns: tuple[str, str, str] | None  # camera row, column and m_per_px columns, if any
+    pose_temperature: float | None = None     # the pose readout's (eval.pose_temperature); None: the model's
 
     @classmethod
     def build(cls, stage: str, data: PreparedData, benchmark: str, orientation: str, aerial_array: str,
-              n_queries: int, seed: int, device: torch.device) -> "Validator":
+              n_queries: int, seed: int, device: torch.device,
+              pose_temperature: float | None = None) -> "Validator":
         rows = data.split_rows(benchmark, "val")
         width = data.arrays["pano"].shape[2]
         headings = (fixed_test_headings(len(rows), width, seed) if orientation == "unknown"
@@ -146,7 +148,7 @@ class Validator:
         names = (f"cam_row_{suffix}", f"cam_col_{suffix}", f"m_per_px_{suffix}")
         has_pose = names[0] in data.queries and names[1] in data.queries and names[2] in data.references
         return cls(stage, data, aerial_array, device, rows, headings, candidates, local[pos],
-                   names if has_pose else None)
+                   names if has_pose else None, pose_temperature)
 
     @property
     def chance(self) -> float:
@@ -203,7 +205,8 @@ class Validator:
             ranks.append(_ranks(model.pair_scores(f_aerial, fb, m), pos))
             if self.pose_columns is not None and model.n_t > 1:
                 # The pose of each query on its positive, as cbev.eval.evaluate reads it off.
-                vol = score_volume(f_aerial[pos], fb, m, model.n_theta, model.n_t) / model.temperature
+                vol = score_volume(f_aerial[pos], fb, m, model.n_theta, model.n_t) / (
+                    self.pose_temperature or model.temperature)
                 pose = expected_pose(vol, f_aerial.shape[-1], model.l_B)
                 rows.append(pose.row.cpu().numpy())
                 cols.append(pose.col.cpu().numpy())

@@ -243,7 +243,7 @@ properties:
   eval:
     type: object
     additionalProperties: false
-    required: [k, ks, prior_temperature, rerank_chunk]
+    required: [k, ks, prior_temperature, pose_temperature, rerank_chunk]
     properties:
       k: {$ref: "#/$defs/posint"}
       ks: {type: array, items: {$ref: "#/$defs/posint"}, minItems: 1}
@@ -253,6 +253,11 @@ properties:
           - {type: "null"}
           - {const: validation}
         description: "a number; null: train.stage1.temperature; validation: fitted on the validation queries"
+      pose_temperature:
+        oneOf:
+          - {type: number, exclusiveMinimum: 0}
+          - {type: "null"}
+        description: "temperature of the softmax over the pose hypotheses whose weighted mean is the pose; null: model.stage2.temperature (the paper's readout)"
       rerank_chunk: {$ref: "#/$defs/posint"}
   compare:
     type: object

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from cbev.config import prior_temperature
+from cbev.config import pose_temperature, prior_temperature
 from cbev.data.dataset import PreparedData, roll_heading, to_tensor
 from cbev.eval.evaluate import Setting, evaluation_set
 from cbev.eval.metrics import rerank_scores
@@ -140,7 +140,7 @@ def pose_examples(data: PreparedData, stage2: str | Path, benchmark: str, orient
     f_bev, mask = bev_maps(model, data.arrays["pano"], test.rows[picked], device, headings=test.headings[picked])
     with torch.no_grad():
         vol = score_volume(f_aerial, f_bev, mask.expand(len(picked), -1, -1, -1), model.n_theta,
-                           model.n_t) / model.temperature
+                           model.n_t) / pose_temperature(config)
     l_A = f_aerial.shape[-1]
     stride = data.arrays["aerial_stage2"].shape[1] / l_A
     # Cell i of a stride-s map covers pixels [s i, s (i + 1)): its centre is at s (i + 0.5).
