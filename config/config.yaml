@@ -113,7 +113,9 @@ train:
            mining_every: 2, label_smoothing: 0.1, temperature: 0.2, min_distance_m: 0.0,
            checkpoint_every: 20, rotate_augmentation: {vigor: false, cvusa: true, cvact: true}}
   # Stage 2's temperature is model.stage2.temperature (it scales the pose logits inside the score).
-  stage2: {epochs: 5, random_epochs: 2, batch_size: 32, lr: 1.0e-3, weight_decay: 0.01, warmup_epochs: 1,
+  # CVUSA's stage 2 needs 10 epochs: validation R@1 (64 queries) known 39.1 % after 5 and rising (37.5 at
+  # epoch 4), 59.4 % after 10 (56.3 at 8); unknown 15.6 % after 5, 40.6 % after 10 (40.6 at 8).
+  stage2: {epochs: {vigor: 5, cvusa: 10, cvact: 5}, random_epochs: 2, batch_size: 32, lr: 1.0e-3, weight_decay: 0.01, warmup_epochs: 1,
            mining_every: 2, label_smoothing: 0.1, min_distance_m: 0.0, checkpoint_every: 20}
 
 eval:

@@ -79,6 +79,17 @@ def test_smoke_dag_end_to_end(tmp_path):
     assert "stage=stage2" in planned
     for untouched in ("stage=stage1", "rule synthesize", "rule prepare", "localrule synthesize"):
         assert untouched not in planned, untouched
+    # More seeds in another flavour (as config/synthetic_seeds.yaml adds them) train only the new seeds:
+    # trainings do not read `flavour`, evaluations do (their rows carry it).
+    seeds = work / "seeds.yaml"
+    seeds.write_text("flavour: synthetic_seeds\nseeds: [0, 1]\n")
+    plan = _snakemake(["-n", "tables", "--workflow-profile", "workflow/profiles/ci", "--configfile",
+                       "config/smoke.yaml", str(seeds)], work, timeout=300)
+    assert plan.returncode == 0, plan.stderr[-3000:]
+    trained = re.findall(r"wildcards: train=\S+ orientation=\S+ stage=\S+ variant=\S+ seed=(\d+)",
+                         (plan.stdout + plan.stderr).replace(",", ""))
+    assert trained and set(trained) == {"1"}, trained
+    assert "rule evaluate" in plan.stdout + plan.stderr
 
 
 ODD_NAME = "run data (2021) $(touch PWNED)"

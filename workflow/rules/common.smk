@@ -103,8 +103,8 @@ def pretrain_config_json(stage, keys=None):
     merged = deep_merge(config, {"seed": pre["seed"], "train": {stage: pre[stage]},
                                  "datasets": {"vigor": {"root": f"{PRETRAIN}/synthetic/vigor"}},
                                  "synthetic": {"seed": pre["seed"], "vigor": pre.get("vigor", {})}})
-    keys = keys or ("flavour", "seed", "device", "data_dir", "datasets", "synthetic", "protocol", "model", "train",
-                    "eval", "prepare")
+    keys = keys or ("seed", "device", "data_dir", "datasets", "synthetic", "protocol", "model", "train", "eval",
+                    "prepare")
     return _job_json(merged, keys, stage)
 
 
@@ -145,12 +145,13 @@ def stage2_model(wildcards):
     return model_path(wildcards.train, wildcards.orientation, "stage2", wildcards.variant, wildcards.seed)
 
 
-def variant_config_json(variant, stage, seed):
-    """The sections training and evaluation read, with the variant's overlay and the run's seed."""
+def variant_config_json(variant, stage, seed, evaluation=False):
+    """The sections training and evaluation read, with the variant's overlay and the run's seed. Only an
+    evaluation reads `flavour` (its result rows carry it): the seeds flavour reuses the default's trainings."""
     merged = deep_merge(config, variant_overlay(config, variant, stage))
     merged["seed"] = int(seed)
-    keys = ("flavour", "seed", "device", "datasets", "protocol", "model", "train", "eval", "prepare")
-    return _job_json(merged, keys, stage)
+    keys = ("seed", "device", "datasets", "protocol", "model", "train", "eval", "prepare")
+    return _job_json(merged, ("flavour",) + keys if evaluation else keys, stage)
 
 
 def result_labels(train, test):

@@ -16,7 +16,7 @@ rule evaluate:
         variant=lambda wc: "" if wc.variant == "default" else wc.variant,
         pose_only=lambda wc: "--pose-only" if pose_only(wc.variant) else "",
         stage2=lambda wc, input: f"--stage2 {shlex.quote(input.stage2)}" if input.stage2 else "",
-        cfg=lambda wc: variant_config_json(wc.variant, "stage2", wc.seed),
+        cfg=lambda wc: variant_config_json(wc.variant, "stage2", wc.seed, evaluation=True),
     threads: 1
     resources:
         gpu=1,
