@@ -264,6 +264,20 @@ def _update_expected(args: argparse.Namespace, config: dict) -> None:
     print(f"{out}: {len(rows)} expected rows of flavour {flavour}")
 
 
+@command("config-doc")
+def _config_doc(args: argparse.Namespace, config: dict) -> None:
+    from cbev.config import checkout_path, load_config, load_schema
+    from cbev.io import write_text
+    from cbev.report.config_doc import render_config_doc
+
+    text = render_config_doc(load_schema(), load_config(), load_config([checkout_path("config/paper.yaml")]))
+    if args.out is None:
+        print(text, end="")
+    else:
+        write_text(args.out, text)
+        print(f"{args.out}: every configuration key")
+
+
 @command("conda-env")
 def _conda_env(args: argparse.Namespace, config: dict) -> None:
     from cbev.conda_env import render
@@ -381,6 +395,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "results/eval/.../seedN.csv)")
     p.add_argument("--out-md", required=True, help="the report (summary line, then one row per claim)")
     p.add_argument("--out-csv", required=True, help="the same rows as CSV, machine-readable")
+    p = sub.add_parser("config-doc", parents=[common],
+                       help="the reference of every configuration key (config/README.md) from the schema")
+    p.add_argument("--out", default=None, help="write it here (default: print it)")
     p = sub.add_parser("conda-env", parents=[common],
                        help="write the workflow's conda environment file from environment.lock")
     p.add_argument("--lock", default="environment.lock")

@@ -58,7 +58,8 @@ def read_yaml(path: str | Path) -> dict:
     return data
 
 
-def _schema() -> dict:
+def load_schema() -> dict:
+    """The config schema (workflow/schemas/config.schema.yaml) as a dict."""
     with open(SCHEMA_PATH, encoding="utf-8") as handle:
         return yaml.safe_load(handle)
 
@@ -67,7 +68,7 @@ def validate(config: dict, source: str = "config", consistency: bool = True) -> 
     """Validate against the schema and the cross-key rules; raise ConfigError naming the key."""
     import jsonschema
 
-    validator = jsonschema.Draft202012Validator(_schema())
+    validator = jsonschema.Draft202012Validator(load_schema())
     errors = sorted(validator.iter_errors(config), key=lambda e: list(e.absolute_path))
     if errors:
         err = errors[0]

@@ -1,9 +1,10 @@
 $schema: "https://json-schema.org/draft/2020-12/schema"
 description: cbev configuration (config/config.yaml and its overlays)
+# Every key has a description: config/README.md is rendered from them (python -m cbev config-doc).
 type: object
 additionalProperties: false
 $defs:
-  root: {type: ["string", "null"], description: dataset root; null selects the synthetic world}
+  root: {type: ["string", "null"], description: "the dataset's folder as distributed; null: the embedded synthetic world"}
   posint: {type: integer, minimum: 1}
   size2:
     type: array
@@ -15,9 +16,12 @@ $defs:
     additionalProperties: false
     required: [aerial_px, pano_size, stage2_m_per_px]
     properties:
-      aerial_px: {$ref: "#/$defs/posint"}
-      pano_size: {$ref: "#/$defs/size2"}
-      stage2_m_per_px: {type: number, exclusiveMinimum: 0}
+      aerial_px: {$ref: "#/$defs/posint", description: "side of the prepared aerials in pixels"}
+      pano_size: {$ref: "#/$defs/size2", description: "(height, width) of the prepared panoramas in pixels"}
+      stage2_m_per_px:
+        type: number
+        exclusiveMinimum: 0
+        description: "stage 2's aerials: resized to this many metres per pixel, then centre-cropped or padded to aerial_px"
   per_dataset_int:
     type: object
     additionalProperties: false
@@ -26,6 +30,14 @@ $defs:
       vigor: {$ref: "#/$defs/posint"}
       cvusa: {$ref: "#/$defs/posint"}
       cvact: {$ref: "#/$defs/posint"}
+  per_dataset_bool:
+    type: object
+    additionalProperties: false
+    required: [vigor, cvusa, cvact]
+    properties:
+      vigor: {type: boolean}
+      cvusa: {type: boolean}
+      cvact: {type: boolean}
   train_stage:
     type: object
     additionalProperties: false
@@ -36,51 +48,50 @@ $defs:
         description: "training epochs: one count, or one per dataset"
         oneOf:
           - {$ref: "#/$defs/posint"}
-          - type: object
-            additionalProperties: false
-            required: [vigor, cvusa, cvact]
-            properties:
-              vigor: {$ref: "#/$defs/posint"}
-              cvusa: {$ref: "#/$defs/posint"}
-              cvact: {$ref: "#/$defs/posint"}
-      batch_size: {type: integer, minimum: 2}
-      lr: {type: number, exclusiveMinimum: 0}
-      weight_decay: {type: number, minimum: 0}
-      warmup_epochs: {type: number, minimum: 0}
-      mining_every: {$ref: "#/$defs/posint"}
-      label_smoothing: {type: number, minimum: 0, exclusiveMaximum: 1}
-      temperature: {type: number, exclusiveMinimum: 0, description: stage 1 only}
-      min_distance_m: {type: number, minimum: 0}
-      checkpoint_every: {$ref: "#/$defs/posint"}
-      random_epochs: {type: integer, minimum: 0, description: "epochs of random batches before hard-negative mining starts"}
+          - {$ref: "#/$defs/per_dataset_int"}
+      batch_size: {type: integer, minimum: 2, description: "pairs per batch (the global batch under torchrun)"}
+      lr: {type: number, exclusiveMinimum: 0, description: "AdamW's peak learning rate (cosine decay after the warm-up)"}
+      weight_decay: {type: number, minimum: 0, description: "AdamW's weight decay"}
+      warmup_epochs: {type: number, minimum: 0, description: "epochs of linear warm-up to lr"}
+      mining_every: {$ref: "#/$defs/posint", description: "epochs between two recomputations of the hard-negative neighbours"}
+      label_smoothing: {type: number, minimum: 0, exclusiveMaximum: 1, description: "label smoothing of the symmetric InfoNCE loss"}
+      temperature: {type: number, exclusiveMinimum: 0, description: "stage 1 only (required there): the InfoNCE temperature; stage 2's is model.stage2.temperature"}
+      min_distance_m: {type: number, minimum: 0, description: "negatives closer than this to the query are dropped from its batch (Table 7's 50 m)"}
+      checkpoint_every: {$ref: "#/$defs/posint", description: "epochs between two resumable checkpoints"}
+      random_epochs: {type: integer, minimum: 0, default: 0, description: "epochs of random batches before hard-negative mining starts"}
       rotate_augmentation:
+        default: true
         description: "rotate both views of a training pair by a random multiple of 90 deg (stage 1 also flips them), as the paper does; false: north-up pairs (an unknown-orientation panorama still gets a random heading). One boolean, or one per dataset"
         oneOf:
           - type: boolean
-          - type: object
-            additionalProperties: false
-            required: [vigor, cvusa, cvact]
-            properties:
-              vigor: {type: boolean}
-              cvusa: {type: boolean}
-              cvact: {type: boolean}
+          - {$ref: "#/$defs/per_dataset_bool"}
       colour_jitter:
         type: number
         minimum: 0
         maximum: 0.5
+        default: 0
         description: "strength s of a colour jitter drawn for each view on its own (brightness, contrast, saturation x U(1-s, 1+s), hue +-s turn); 0 off"
 required: [flavour, seed, seeds, device, data_dir, datasets, synthetic, prepare, protocol, model, pretrain, train,
            eval, compare, claims]
 properties:
-  flavour: {type: string, enum: [synthetic, smoke, paper, synthetic_seeds]}
-  seed: {type: integer, minimum: 0}
-  seeds: {type: array, items: {type: integer, minimum: 0}, minItems: 1, uniqueItems: true}
-  device: {type: string, enum: [auto, cpu, cuda]}
-  data_dir: {type: string}
+  flavour:
+    type: string
+    enum: [synthetic, smoke, paper, synthetic_seeds]
+    description: "what the run is, recorded in every result row; selects tests/expected/<flavour>.csv for `snakemake compare`"
+  seed: {type: integer, minimum: 0, description: "the data's seed (the validation split) and the default run's"}
+  seeds:
+    type: array
+    items: {type: integer, minimum: 0}
+    minItems: 1
+    uniqueItems: true
+    description: "each training and evaluation runs once per seed; tables show mean ± std over them"
+  device: {type: string, enum: [auto, cpu, cuda], description: "where models run; auto: the GPU when one is usable (logged), else the CPU; cuda: an error without a GPU"}
+  data_dir: {type: string, description: "generated and prepared data live here"}
   datasets:
     type: object
     additionalProperties: false
     required: [vigor, cvusa, cvact]
+    description: "where each dataset is"
     properties:
       vigor:
         type: object
@@ -88,7 +99,7 @@ properties:
         required: [root, labels]
         properties:
           root: {$ref: "#/$defs/root"}
-          labels: {type: string, enum: [corrected, original]}
+          labels: {type: string, enum: [corrected, original], description: "VIGOR's corrected labels (splits__corrected) or the original ones"}
       cvusa:
         type: object
         additionalProperties: false
@@ -103,48 +114,51 @@ properties:
     type: object
     additionalProperties: false
     required: [seed, vigor, cvusa, cvact]
+    description: "the embedded synthetic world, written in each dataset's real format where its root is null"
     properties:
-      seed: {type: integer, minimum: 0}
+      seed: {type: integer, minimum: 0, description: "the world's seed"}
       vigor:
         type: object
         additionalProperties: false
         required: [tiles_per_side, panos_per_region, aerial_px, pano_size]
         properties:
-          tiles_per_side: {type: integer, minimum: 3}
-          panos_per_region: {$ref: "#/$defs/posint"}
-          aerial_px: {$ref: "#/$defs/posint"}
-          pano_size: {$ref: "#/$defs/size2"}
+          tiles_per_side: {type: integer, minimum: 3, description: "aerial tiles per side of each of the four cities"}
+          panos_per_region: {$ref: "#/$defs/posint", description: "panoramas drawn in each tile's central quarter"}
+          aerial_px: {$ref: "#/$defs/posint", description: "side of the written aerials in pixels"}
+          pano_size: {$ref: "#/$defs/size2", description: "(height, width) of the written panoramas"}
       cvusa:
         type: object
         additionalProperties: false
         required: [n_train, n_test, aerial_px, pano_size]
         properties:
-          n_train: {$ref: "#/$defs/posint"}
-          n_test: {$ref: "#/$defs/posint"}
-          aerial_px: {$ref: "#/$defs/posint"}
-          pano_size: {$ref: "#/$defs/size2"}
+          n_train: {$ref: "#/$defs/posint", description: "training pairs"}
+          n_test: {$ref: "#/$defs/posint", description: "test pairs"}
+          aerial_px: {$ref: "#/$defs/posint", description: "side of the written aerials in pixels"}
+          pano_size: {$ref: "#/$defs/size2", description: "(height, width) of the written panoramas (CVUSA's cropped band)"}
       cvact:
         type: object
         additionalProperties: false
         required: [n_train, n_val, n_test, aerial_px, pano_size]
         properties:
-          n_train: {$ref: "#/$defs/posint"}
-          n_val: {$ref: "#/$defs/posint"}
-          n_test: {$ref: "#/$defs/posint"}
-          aerial_px: {$ref: "#/$defs/posint"}
-          pano_size: {$ref: "#/$defs/size2"}
+          n_train: {$ref: "#/$defs/posint", description: "training pairs"}
+          n_val: {$ref: "#/$defs/posint", description: "CVACT-Val test pairs"}
+          n_test: {$ref: "#/$defs/posint", description: "CVACT-Test pairs"}
+          aerial_px: {$ref: "#/$defs/posint", description: "side of the written aerials in pixels"}
+          pano_size: {$ref: "#/$defs/size2", description: "(height, width) of the written panoramas"}
   prepare:
     type: object
     additionalProperties: false
     required: [val_fraction, val_block_m, sizes, cross_dataset_m_per_px]
+    description: "preprocessing into the arrays the models read"
     properties:
-      val_fraction: {type: number, minimum: 0, exclusiveMaximum: 1}
-      val_block_m: {type: number, exclusiveMinimum: 0}
-      cross_dataset_m_per_px: {type: number, exclusiveMinimum: 0}
+      val_fraction: {type: number, minimum: 0, exclusiveMaximum: 1, description: "share of the training locations held out for validation; 0: none"}
+      val_block_m: {type: number, exclusiveMinimum: 0, description: "side of the spatial blocks that go to validation whole (metres)"}
+      cross_dataset_m_per_px: {type: number, exclusiveMinimum: 0, description: "the common metric pixel size of Table 6's baseline* / C-BEV* (metres per pixel)"}
       sizes:
         type: object
         additionalProperties: false
         required: [vigor, cvusa, cvact]
+        description: "sizes of each dataset's prepared arrays"
         properties:
           vigor: {$ref: "#/$defs/sizes"}
           cvusa: {$ref: "#/$defs/sizes"}
@@ -153,47 +167,54 @@ properties:
     type: object
     additionalProperties: false
     required: [r1p_convention]
+    description: "the evaluation protocol's conventions"
     properties:
-      r1p_convention: {type: string, enum: [sample4geo, vigor]}
+      r1p_convention: {type: string, enum: [sample4geo, vigor], description: "R@1%'s k: sample4geo floor(R / 100), vigor int(0.01 R) + 1"}
   model:
     type: object
     additionalProperties: false
     required: [backbone, stage2]
+    description: "the encoders and C-BEV's geometry"
     properties:
       backbone:
         type: object
         additionalProperties: false
         required: [name, pretrained]
+        description: "the timm ConvNeXt of every encoder"
         properties:
-          name: {type: string, description: a timm model name}
-          pretrained: {type: boolean}
-          depths: {type: ["array", "null"], items: {$ref: "#/$defs/posint"}, minItems: 4, maxItems: 4}
-          dims: {type: ["array", "null"], items: {$ref: "#/$defs/posint"}, minItems: 4, maxItems: 4}
-          ls_init_value: {type: ["number", "null"], exclusiveMinimum: 0}
+          name: {type: string, description: "a timm model name"}
+          pretrained: {type: boolean, description: "start from timm's pretrained weights (the paper: convnext_base.fb_in22k_ft_in1k_384)"}
+          depths: {type: ["array", "null"], items: {$ref: "#/$defs/posint"}, minItems: 4, maxItems: 4, default: null, description: "blocks per ConvNeXt stage; null: the model's own"}
+          dims: {type: ["array", "null"], items: {$ref: "#/$defs/posint"}, minItems: 4, maxItems: 4, default: null, description: "channels per ConvNeXt stage; null: the model's own"}
+          ls_init_value: {type: ["number", "null"], exclusiveMinimum: 0, default: null, description: "initial layer scale of every block; null: timm's 1e-6"}
           weights_dir:
             type: ["string", "null"]
+            default: null
             description: "folder of local pretrained weights (<name>.pth, written by `snakemake weights`); null: timm downloads on first use"
           grad_checkpointing:
             type: boolean
+            default: false
             description: "timm's activation checkpointing (set_grad_checkpointing): less GPU memory, more compute"
       stage2:
         type: object
         additionalProperties: false
         required: [stride, channels, pano_stride, pano_channels, depth_bins, l_B, n_t, n_theta_unknown, temperature,
                    normalize]
+        description: "C-BEV's maps and matching"
         properties:
-          stride: {type: integer, enum: [4, 8, 16, 32]}
+          stride: {type: integer, enum: [4, 8, 16, 32], description: "stride of F_A and F_B (Table 3 ablates it)"}
           channels:
             type: object
             additionalProperties: false
             patternProperties: {"^(4|8|16|32)$": {$ref: "#/$defs/posint"}}
-          pano_stride: {type: integer, enum: [4, 8, 16, 32]}
-          pano_channels: {$ref: "#/$defs/posint"}
-          depth_bins: {$ref: "#/$defs/posint"}
-          l_B: {$ref: "#/$defs/per_dataset_int"}
-          n_t: {$ref: "#/$defs/per_dataset_int"}
-          n_theta_unknown: {$ref: "#/$defs/posint"}
-          temperature: {type: number, exclusiveMinimum: 0}
+            description: "channels c of F_A / F_B for each stride"
+          pano_stride: {type: integer, enum: [4, 8, 16, 32], description: "stride of the panorama features F_P"}
+          pano_channels: {$ref: "#/$defs/posint", description: "channels of F_P"}
+          depth_bins: {$ref: "#/$defs/posint", description: "depth bins d of the polar BEV"}
+          l_B: {$ref: "#/$defs/per_dataset_int", description: "side of the BEV map F_B in cells, per dataset"}
+          n_t: {$ref: "#/$defs/per_dataset_int", description: "translation hypotheses per axis, per dataset"}
+          n_theta_unknown: {$ref: "#/$defs/posint", description: "heading hypotheses with unknown orientation (known: 1)"}
+          temperature: {type: number, exclusiveMinimum: 0, description: "pose logits = S / temperature, in training and in the retrieval score"}
           normalize:
             type: string
             enum: [global, cell]
@@ -204,7 +225,7 @@ properties:
     required: [enabled, stages, seed, benchmark, stage1, stage2]
     description: the synthetic stand-in for pretrained backbone weights (one model per stage on a world of its own)
     properties:
-      enabled: {type: boolean}
+      enabled: {type: boolean, description: "train the pretraining models and start trainings from them"}
       stages:
         type: array
         items: {type: string, enum: [stage1, stage2]}
@@ -212,16 +233,17 @@ properties:
         uniqueItems: true
         description: the stages whose trainings start from a pretraining model (the others start from nothing)
       seed: {type: integer, minimum: 0, description: seed of the pretraining world (differ from synthetic.seed)}
-      benchmark: {type: string, enum: [same, cross]}
-      vigor: {type: object, description: "overrides of synthetic.vigor for the pretraining world"}
+      benchmark: {type: string, enum: [same, cross], description: "the pretraining world's split trained on (cross: its two training-style cities only)"}
+      vigor: {type: object, default: {}, description: "overrides of synthetic.vigor for the pretraining world"}
       stage1: {type: object, description: "overrides of train.stage1 for the pretraining run"}
       stage2: {type: object, description: "overrides of train.stage2 for the pretraining run"}
   train:
     type: object
     additionalProperties: false
     required: [num_workers, launcher, init_unknown_from_known, validate, val_queries, stage1, stage2]
+    description: "both stages' training"
     properties:
-      num_workers: {type: integer, minimum: 0}
+      num_workers: {type: integer, minimum: 0, description: "DataLoader worker processes (0: in the training process)"}
       validate:
         type: boolean
         description: log validation metrics per epoch (val_r1, val_median_m); nothing is selected on them
@@ -238,31 +260,33 @@ properties:
         # characters only, so that `torchrun ; anything` or a `$(...)` cannot pass.
         pattern: "^(python|torchrun( [A-Za-z0-9_=.:,/+-]+)*)$"
         description: "python, or torchrun with its options (e.g. torchrun --standalone --nproc_per_node 4)"
-      stage1: {$ref: "#/$defs/train_stage"}
-      stage2: {$ref: "#/$defs/train_stage"}
+      stage1: {$ref: "#/$defs/train_stage", description: "stage 1 (the vector baseline)"}
+      stage2: {$ref: "#/$defs/train_stage", description: "stage 2 (C-BEV)"}
   eval:
     type: object
     additionalProperties: false
     required: [k, ks, prior_temperature, pose_temperature, rerank_chunk]
+    description: "evaluation"
     properties:
-      k: {$ref: "#/$defs/posint"}
-      ks: {type: array, items: {$ref: "#/$defs/posint"}, minItems: 1}
+      k: {$ref: "#/$defs/posint", description: "stage-1 candidates C-BEV reranks"}
+      ks: {type: array, items: {$ref: "#/$defs/posint"}, minItems: 1, description: "Table 3's ablation of k (capped at the number of references)"}
       prior_temperature:
         oneOf:
           - {type: number, exclusiveMinimum: 0}
           - {type: "null"}
           - {const: validation}
-        description: "a number; null: train.stage1.temperature; validation: fitted on the validation queries"
+        description: "the stage-1 log prior's temperature: a number; null: train.stage1.temperature; validation: fitted on the validation queries"
       pose_temperature:
         oneOf:
           - {type: number, exclusiveMinimum: 0}
           - {type: "null"}
         description: "temperature of the softmax over the pose hypotheses whose weighted mean is the pose; null: model.stage2.temperature (the paper's readout)"
-      rerank_chunk: {$ref: "#/$defs/posint"}
+      rerank_chunk: {$ref: "#/$defs/posint", description: "queries per reranking batch"}
   compare:
     type: object
     additionalProperties: false
     required: [paper, expected]
+    description: "tolerances of `snakemake compare`"
     properties:
       paper:
         type: object
