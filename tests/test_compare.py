@@ -258,7 +258,7 @@ def test_snakemake_compare_fails_and_keeps_the_report(tmp_path):
     env = {**os.environ, "OMP_NUM_THREADS": "1",
            "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ.get('PATH', '')}"}
     done = subprocess.run(
-        [sys.executable, "-m", "snakemake", "-s", str(REPO / "Snakefile"), "-d", str(tmp_path), "-c1",
+        [sys.executable, "-m", "snakemake", "-s", str(REPO / "workflow" / "Snakefile"), "-d", str(tmp_path), "-c1",
          "--configfile", str(REPO / "config" / "config.yaml"), str(REPO / "config" / "smoke.yaml"),
          "--allowed-rules", "compare_report", "compare", "--", "compare"],
         cwd=tmp_path, capture_output=True, text=True, env=env)
