@@ -12,6 +12,7 @@ dependencies:
       - anyio==4.16.0
       - argparse-dataclass==2.0.0
       - attrs==26.1.0
+      - black==26.12.0
       - certifi==2026.10.19.post1
       - charset-normalizer==3.5.3
       - click==8.5.1
@@ -49,6 +50,7 @@ dependencies:
       - MarkupSafe==3.0.4
       - matplotlib==3.11.2
       - mpmath==1.3.0
+      - mypy_extensions==1.2.0
       - nbformat==5.11.1
       - networkx==3.6.1
       - numpy==2.4.6
@@ -69,6 +71,7 @@ dependencies:
       - nvidia-nvtx==13.0.85
       - packaging==25.0
       - pandas==3.1.2
+      - pathspec==1.1.1
       - pillow==13.0.0
       - platformdirs==4.14.10
       - pluggy==1.7.0
@@ -80,6 +83,7 @@ dependencies:
       - pyparsing==3.3.3
       - pytest==9.2.0
       - python-dateutil==4.0.0
+      - pytokens==0.4.1
       - PyYAML==6.0.4
       - referencing==0.37.0
       - requests==2.34.2
@@ -90,6 +94,7 @@ dependencies:
       - setuptools==84.2.1
       - smart_open==7.7.1
       - smmap==5.0.3
+      - snakefmt==2.1.0
       - snakemake==9.27.1
       - snakemake-executor-plugin-slurm==2.8.0
       - snakemake-executor-plugin-slurm-jobstep==0.6.1
@@ -112,8 +117,8 @@ dependencies:
       - traitlets==5.16.1
       - triton==3.8.0
       - truststore==0.10.5
-      - typing-inspection==0.4.5
       - typing_extensions==4.16.0
+      - typing-inspection==0.4.5
       - tzdata==2026.6
       - urllib3==2.8.0
       - wrapt==2.5.2

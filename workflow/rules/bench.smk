@@ -10,21 +10,21 @@ BENCH_CSVS = expand(f"{BENCH_DIR}/{{name}}.csv", name=["runtime", "matching", "m
 rule bench_runtime:
     output:
         BENCH_CSVS,
-    params:
-        out=lambda wc: BENCH_DIR,
-        device=lambda wc: config["device"],
-        quick=lambda wc: "--quick" if config["flavour"] == "smoke" else "",
-    threads: 2
-    resources:
-        gpu=1,
-        mem_mb=16000,
-        runtime=60,
     log:
         "logs/bench_runtime.log",
     benchmark:
         "results/benchmarks/bench_runtime.tsv"
     conda:
         ENV
+    threads: 2
+    resources:
+        gpu=1,
+        mem_mb=16000,
+        runtime=60,
+    params:
+        out=lambda wc: BENCH_DIR,
+        device=lambda wc: config["device"],
+        quick=lambda wc: "--quick" if config["flavour"] == "smoke" else "",
     shell:
         "python benchmarks/bench_runtime.py --device {params.device} --threads {threads} {params.quick} "
         "--out-dir {params.out:q} > {log:q} 2>&1"
@@ -35,14 +35,14 @@ rule bench_table:
         BENCH_CSVS,
     output:
         "tables/runtime.md",
+    log:
+        "logs/bench_table.log",
+    localrule: True
+    conda:
+        ENV
     params:
         results=lambda wc: BENCH_DIR,
         rule_benchmarks=lambda wc: "results/benchmarks",
-    localrule: True
-    log:
-        "logs/bench_table.log",
-    conda:
-        ENV
     shell:
         "python benchmarks/bench_runtime.py --from-csv {params.results:q} --rule-benchmarks {params.rule_benchmarks:q} "
         "--markdown {output:q} > {log:q} 2>&1"

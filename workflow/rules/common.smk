@@ -11,9 +11,15 @@ from cbev.config import check_consistency, deep_merge, SCHEMA_PATH
 from cbev.data.layout import check_roots
 from cbev.data.prepare import ARRAY_NAMES
 from cbev.models.weights import weights_file
-from cbev.experiments import (aerial_arrays, evaluation_jobs, pose_only, split_setting, table_evaluations,
-                              training_jobs, variant_overlay)
-
+from cbev.experiments import (
+    aerial_arrays,
+    evaluation_jobs,
+    pose_only,
+    split_setting,
+    table_evaluations,
+    training_jobs,
+    variant_overlay,
+)
 
 validate(config, schema=str(SCHEMA_PATH))
 check_consistency(config, source="config")
@@ -48,8 +54,6 @@ def dataset_root(name):
 
 def prepared(name, filename):
     return f"{PREPARED}/{name}/{filename}"
-
-
 
 
 def prepared_inputs(name):
@@ -100,11 +104,27 @@ def pretrain_config_json(stage, keys=None):
     """A pretraining job's config: the run's, with the pretraining world and pretrain.<stage>'s epochs
     (only `keys` of it: the world's generation and preparation read a few sections)."""
     pre = config["pretrain"]
-    merged = deep_merge(config, {"seed": pre["seed"], "train": {stage: pre[stage]},
-                                 "datasets": {"vigor": {"root": f"{PRETRAIN}/synthetic/vigor"}},
-                                 "synthetic": {"seed": pre["seed"], "vigor": pre.get("vigor", {})}})
-    keys = keys or ("seed", "device", "data_dir", "datasets", "synthetic", "protocol", "model", "train", "eval",
-                    "prepare")
+    merged = deep_merge(
+        config,
+        {
+            "seed": pre["seed"],
+            "train": {stage: pre[stage]},
+            "datasets": {"vigor": {"root": f"{PRETRAIN}/synthetic/vigor"}},
+            "synthetic": {"seed": pre["seed"], "vigor": pre.get("vigor", {})},
+        },
+    )
+    keys = keys or (
+        "seed",
+        "device",
+        "data_dir",
+        "datasets",
+        "synthetic",
+        "protocol",
+        "model",
+        "train",
+        "eval",
+        "prepare",
+    )
     return _job_json(merged, keys, stage)
 
 
@@ -138,8 +158,12 @@ def eval_mem_mb(wildcards):
 
 
 def stage2_model(wildcards):
-    job = EVALS[(EVALS.train == wildcards.train) & (EVALS.test == wildcards.test)
-                & (EVALS.orientation == wildcards.orientation) & (EVALS.variant == wildcards.variant)]
+    job = EVALS[
+        (EVALS.train == wildcards.train)
+        & (EVALS.test == wildcards.test)
+        & (EVALS.orientation == wildcards.orientation)
+        & (EVALS.variant == wildcards.variant)
+    ]
     if len(job) and not job.stage2.any():
         return []
     return model_path(wildcards.train, wildcards.orientation, "stage2", wildcards.variant, wildcards.seed)

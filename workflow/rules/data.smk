@@ -4,14 +4,14 @@
 rule synthesize:
     output:
         directory(f"{DATA}/synthetic/{{dataset}}"),
-    params:
-        cfg=cfg_json("synthetic"),
     log:
         "logs/synthesize_{dataset}.log",
     benchmark:
         "results/benchmarks/synthesize_{dataset}.tsv"
     conda:
         ENV
+    params:
+        cfg=cfg_json("synthetic"),
     shell:
         "python -m cbev synth --dataset {wildcards.dataset} --out {output:q} "
         "--config-json {params.cfg:q} 2>&1 | tee {log:q}"
@@ -23,21 +23,20 @@ rule prepare_dataset:
     output:
         queries=f"{PREPARED}/{{dataset}}/queries.csv",
         references=f"{PREPARED}/{{dataset}}/references.csv",
-        arrays=expand(f"{PREPARED}/{{{{dataset}}}}/{{name}}.npy",
-                      name=ARRAY_NAMES),
-    params:
-        out=lambda wc: f"{PREPARED}/{wc.dataset}",
-        cfg=cfg_json("seed", "data_dir", "datasets", "prepare"),
-    threads: 2
-    resources:
-        mem_mb=8000,
-        runtime=240,
+        arrays=expand(f"{PREPARED}/{{{{dataset}}}}/{{name}}.npy", name=ARRAY_NAMES),
     log:
         "logs/prepare_{dataset}.log",
     benchmark:
         "results/benchmarks/prepare_{dataset}.tsv"
     conda:
         ENV
+    threads: 2
+    resources:
+        mem_mb=8000,
+        runtime=240,
+    params:
+        out=lambda wc: f"{PREPARED}/{wc.dataset}",
+        cfg=cfg_json("seed", "data_dir", "datasets", "prepare"),
     shell:
         "python -m cbev prepare --dataset {wildcards.dataset} --out {params.out:q} "
         "--threads {threads} --config-json {params.cfg:q} 2>&1 | tee {log:q}"

@@ -8,6 +8,17 @@ rule evaluate:
         stage2=stage2_model,
     output:
         "results/eval/{test}/{orientation}/{train}/{variant}/seed{seed}.csv",
+    log:
+        "logs/eval/{test}_{orientation}_{train}_{variant}_seed{seed}.log",
+    benchmark:
+        "results/benchmarks/eval_{test}_{orientation}_{train}_{variant}_seed{seed}.tsv"
+    conda:
+        ENV
+    threads: 1
+    resources:
+        gpu=1,
+        mem_mb=eval_mem_mb,
+        runtime=240,
     params:
         prepared=lambda wc: f"{PREPARED}/{split_setting(wc.test)[0]}",
         benchmark=lambda wc: split_setting(wc.test)[1],
@@ -17,17 +28,6 @@ rule evaluate:
         pose_only=lambda wc: "--pose-only" if pose_only(wc.variant) else "",
         stage2=lambda wc, input: f"--stage2 {shlex.quote(input.stage2)}" if input.stage2 else "",
         cfg=lambda wc: variant_config_json(wc.variant, "stage2", wc.seed, evaluation=True),
-    threads: 1
-    resources:
-        gpu=1,
-        mem_mb=eval_mem_mb,
-        runtime=240,
-    log:
-        "logs/eval/{test}_{orientation}_{train}_{variant}_seed{seed}.log",
-    benchmark:
-        "results/benchmarks/eval_{test}_{orientation}_{train}_{variant}_seed{seed}.tsv"
-    conda:
-        ENV
     shell:
         "python -m cbev evaluate --prepared {params.prepared:q} --benchmark {params.benchmark} "
         "--orientation {wildcards.orientation} --stage1 {input.stage1:q} {params.stage2} "
@@ -41,10 +41,10 @@ rule collect_table:
         lambda wc: table_eval_csvs(int(wc.number)),
     output:
         "results/data/table{number}.csv",
-    wildcard_constraints:
-        number="[123467]",
     log:
         "logs/collect_table{number}.log",
+    wildcard_constraints:
+        number="[123467]",
     conda:
         ENV
     shell:

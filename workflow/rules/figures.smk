@@ -7,13 +7,17 @@ FIGURE_NAMES = ["summary_bars", "reranking_examples", "pose_maps", "bev_illustra
 FIGURE_FILES = expand("figures/{name}.{ext}", name=FIGURE_NAMES, ext=["png", "pdf"])
 FIGURE_CFG = cfg_json("seed", "device", "eval")
 TRAINING_CURVE_FILES = expand("figures/training_curves.{ext}", ext=["png", "pdf"])
-TRAINING_LOGS = [str(Path(model_path(job.train, job.orientation, job.stage, job.variant, seed)).with_name("log.csv"))
-                 for job in TRAINS.itertuples() for seed in SEEDS]
+TRAINING_LOGS = [
+    str(Path(model_path(job.train, job.orientation, job.stage, job.variant, seed)).with_name("log.csv"))
+    for job in TRAINS.itertuples()
+    for seed in SEEDS
+]
 
 # Fig. 4 and fig. 6 show unknown orientation (as in the paper), fig. 3 a north-aligned panorama, each
 # when the grid trains the VIGOR same-area models for it (else the other orientation).
-FIGURE_TRAINED = set(TRAINS[(TRAINS.train == "vigor-same") & (TRAINS.stage == "stage2")
-                            & (TRAINS.variant == "default")].orientation)
+FIGURE_TRAINED = set(
+    TRAINS[(TRAINS.train == "vigor-same") & (TRAINS.stage == "stage2") & (TRAINS.variant == "default")].orientation
+)
 FIGURE_ORIENTATION = "unknown" if "unknown" in FIGURE_TRAINED else "known"
 BEV_FIGURE_ORIENTATION = "known" if "known" in FIGURE_TRAINED else "unknown"
 
@@ -40,12 +44,12 @@ rule figure_dataset_maps:
     output:
         png=report("figures/dataset_maps.png", caption="../report/dataset_maps.rst", category="Figures"),
         pdf="figures/dataset_maps.pdf",
-    params:
-        prepared=[f"{d}={PREPARED}/{d}" for d in DATASETS],  # one quoted argument each
     log:
         "logs/figures/dataset_maps.log",
     conda:
         ENV
+    params:
+        prepared=[f"{d}={PREPARED}/{d}" for d in DATASETS],  # one quoted argument each
     shell:
         "python -m cbev figure dataset_maps --prepared {params.prepared:q} --out {output.png:q} > {log:q} 2>&1"
 
@@ -70,24 +74,23 @@ rule figure_reranking_examples:
         stage1=model_path("vigor-same", FIGURE_ORIENTATION, "stage1", "default"),
         stage2=model_path("vigor-same", FIGURE_ORIENTATION, "stage2", "default"),
     output:
-        png=report("figures/reranking_examples.png", caption="../report/reranking_examples.rst",
-                   category="Figures"),
+        png=report("figures/reranking_examples.png", caption="../report/reranking_examples.rst", category="Figures"),
         pdf="figures/reranking_examples.pdf",
-    params:
-        prepared=lambda wc, input: str(Path(input.prepared[0]).parent),
-        orientation=FIGURE_ORIENTATION,
-        cfg=FIGURE_CFG,
-    threads: 1
-    resources:
-        gpu=1,
-        mem_mb=16000,
-        runtime=60,
     log:
         "logs/figures/reranking_examples.log",
     benchmark:
         "results/benchmarks/figure_reranking_examples.tsv"
     conda:
         ENV
+    threads: 1
+    resources:
+        gpu=1,
+        mem_mb=16000,
+        runtime=60,
+    params:
+        prepared=lambda wc, input: str(Path(input.prepared[0]).parent),
+        orientation=FIGURE_ORIENTATION,
+        cfg=FIGURE_CFG,
     shell:
         "python -m cbev figure reranking_examples --prepared {params.prepared:q} --benchmark same "
         "--orientation {params.orientation} --stage1 {input.stage1:q} --stage2 {input.stage2:q} -n 4 "
@@ -101,21 +104,21 @@ rule figure_pose_maps:
     output:
         png=report("figures/pose_maps.png", caption="../report/pose_maps.rst", category="Figures"),
         pdf="figures/pose_maps.pdf",
-    params:
-        prepared=lambda wc, input: str(Path(input.prepared[0]).parent),
-        orientation=FIGURE_ORIENTATION,
-        cfg=FIGURE_CFG,
-    threads: 1
-    resources:
-        gpu=1,
-        mem_mb=16000,
-        runtime=60,
     log:
         "logs/figures/pose_maps.log",
     benchmark:
         "results/benchmarks/figure_pose_maps.tsv"
     conda:
         ENV
+    threads: 1
+    resources:
+        gpu=1,
+        mem_mb=16000,
+        runtime=60,
+    params:
+        prepared=lambda wc, input: str(Path(input.prepared[0]).parent),
+        orientation=FIGURE_ORIENTATION,
+        cfg=FIGURE_CFG,
     shell:
         "python -m cbev figure pose_maps --prepared {params.prepared:q} --benchmark same "
         "--orientation {params.orientation} --stage2 {input.stage2:q} -n 6 --threads {threads} "
@@ -127,23 +130,22 @@ rule figure_bev_illustration:
         prepared=prepared_inputs("vigor"),
         stage2=model_path("vigor-same", BEV_FIGURE_ORIENTATION, "stage2", "default"),
     output:
-        png=report("figures/bev_illustration.png", caption="../report/bev_illustration.rst",
-                   category="Figures"),
+        png=report("figures/bev_illustration.png", caption="../report/bev_illustration.rst", category="Figures"),
         pdf="figures/bev_illustration.pdf",
-    params:
-        prepared=lambda wc, input: str(Path(input.prepared[0]).parent),
-        orientation=BEV_FIGURE_ORIENTATION,
-        cfg=FIGURE_CFG,
-    threads: 1
-    resources:
-        mem_mb=8000,
-        runtime=30,
     log:
         "logs/figures/bev_illustration.log",
     benchmark:
         "results/benchmarks/figure_bev_illustration.tsv"
     conda:
         ENV
+    threads: 1
+    resources:
+        mem_mb=8000,
+        runtime=30,
+    params:
+        prepared=lambda wc, input: str(Path(input.prepared[0]).parent),
+        orientation=BEV_FIGURE_ORIENTATION,
+        cfg=FIGURE_CFG,
     shell:
         "python -m cbev figure bev_illustration --prepared {params.prepared:q} --benchmark same "
         "--orientation {params.orientation} --stage2 {input.stage2:q} --threads {threads} "

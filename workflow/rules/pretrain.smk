@@ -5,14 +5,14 @@
 rule synthesize_pretrain_world:
     output:
         directory(f"{PRETRAIN}/synthetic/vigor"),
-    params:
-        cfg=pretrain_config_json("stage1", ("synthetic",)),
     log:
         "logs/pretrain_synthesize.log",
     benchmark:
         "results/benchmarks/pretrain_synthesize.tsv"
     conda:
         ENV
+    params:
+        cfg=pretrain_config_json("stage1", ("synthetic",)),
     shell:
         "python -m cbev synth --dataset vigor --out {output:q} --config-json {params.cfg:q} > {log:q} 2>&1"
 
@@ -24,19 +24,19 @@ rule prepare_pretrain_world:
         queries=f"{PRETRAIN}/prepared/vigor/queries.csv",
         references=f"{PRETRAIN}/prepared/vigor/references.csv",
         arrays=expand(f"{PRETRAIN}/prepared/vigor/{{name}}.npy", name=ARRAY_NAMES),
-    params:
-        out=lambda wc, output: str(Path(output.queries).parent),
-        cfg=pretrain_config_json("stage1", ("seed", "data_dir", "datasets", "prepare")),
-    threads: 2
-    resources:
-        mem_mb=8000,
-        runtime=240,
     log:
         "logs/pretrain_prepare.log",
     benchmark:
         "results/benchmarks/pretrain_prepare.tsv"
     conda:
         ENV
+    threads: 2
+    resources:
+        mem_mb=8000,
+        runtime=240,
+    params:
+        out=lambda wc, output: str(Path(output.queries).parent),
+        cfg=pretrain_config_json("stage1", ("seed", "data_dir", "datasets", "prepare")),
     shell:
         "python -m cbev prepare --dataset vigor --out {params.out:q} --threads {threads} "
         "--config-json {params.cfg:q} > {log:q} 2>&1"
@@ -50,6 +50,17 @@ rule pretrain:
     output:
         model="results/pretrain/{stage}/model.pt",
         log_csv="results/pretrain/{stage}/log.csv",
+    log:
+        "logs/pretrain_{stage}.log",
+    benchmark:
+        "results/benchmarks/pretrain_{stage}.tsv"
+    conda:
+        ENV
+    threads: 1
+    resources:
+        gpu=launcher_gpus(),
+        mem_mb=16000,
+        runtime=1440,
     params:
         prepared=lambda wc, input: str(Path(input.queries).parent),
         benchmark=config["pretrain"]["benchmark"],
@@ -57,17 +68,6 @@ rule pretrain:
         aerial=lambda wc: "aerial_stage1" if wc.stage == "stage1" else "aerial_stage2",
         cfg=lambda wc: pretrain_config_json(wc.stage),
         launcher=config["train"]["launcher"],
-    threads: 1
-    resources:
-        gpu=launcher_gpus(),
-        mem_mb=16000,
-        runtime=1440,
-    log:
-        "logs/pretrain_{stage}.log",
-    benchmark:
-        "results/benchmarks/pretrain_{stage}.tsv"
-    conda:
-        ENV
     shell:
         "{params.launcher} -m cbev train {wildcards.stage} --prepared {params.prepared:q} "
         "--benchmark {params.benchmark} --orientation known --out {params.out:q} --aerial {params.aerial} "

@@ -6,13 +6,13 @@ rule side_lengths:
         expand(f"{PREPARED}/{{dataset}}/references.csv", dataset=DATASETS),
     output:
         "results/data/table5.csv",
-    params:
-        prepared=[f"{d}={PREPARED}/{d}" for d in DATASETS],  # one quoted argument each
-        cfg=cfg_json("flavour", "seed", "datasets"),
     log:
         "logs/side_lengths.log",
     conda:
         ENV
+    params:
+        prepared=[f"{d}={PREPARED}/{d}" for d in DATASETS],  # one quoted argument each
+        cfg=cfg_json("flavour", "seed", "datasets"),
     shell:
         "python -m cbev table5 --prepared {params.prepared:q} --out {output:q} "
         "--config-json {params.cfg:q} > {log:q} 2>&1"
@@ -31,8 +31,7 @@ rule render_table:
     conda:
         ENV
     shell:
-        "python -m cbev render-table {wildcards.number} --results {input.results:q} "
-        "--out-dir tables > {log:q} 2>&1"
+        "python -m cbev render-table {wildcards.number} --results {input.results:q} " "--out-dir tables > {log:q} 2>&1"
 
 
 rule sample_figure:
@@ -40,13 +39,13 @@ rule sample_figure:
         synthetic_folder("vigor"),
     output:
         report("figures/vigor_samples.png", caption="../report/vigor_samples.rst", category="Figures"),
-    params:
-        root=lambda wc: dataset_root("vigor"),
-        cfg=cfg_json("seed"),
     log:
         "logs/sample_figure.log",
     conda:
         ENV
+    params:
+        root=lambda wc: dataset_root("vigor"),
+        cfg=cfg_json("seed"),
     shell:
         "python -m cbev sample-figure --root {params.root:q} --out {output:q} "
         "--config-json {params.cfg:q} > {log:q} 2>&1"
@@ -135,8 +134,9 @@ rule tables:
 
 # What `compare` checks against: the paper's numbers for real data, else the committed expected
 # numbers of this flavour (a missing file is an error; `snakemake update_expected` writes it).
-COMPARE_REFERENCE = ("results/published.csv" if config["flavour"] == "paper"
-                     else f"tests/expected/{config['flavour']}.csv")
+COMPARE_REFERENCE = (
+    "results/published.csv" if config["flavour"] == "paper" else f"tests/expected/{config['flavour']}.csv"
+)
 RESULT_TABLES = expand("results/data/table{n}.csv", n=range(1, 8))
 
 
@@ -152,14 +152,14 @@ rule compare_report:
     output:
         md=report("tables/compare.md", category="Comparison"),
         csv="tables/compare.csv",
+    log:
+        "logs/compare_report.log",
+    localrule: True
+    conda:
+        ENV
     params:
         flavour=lambda wc: config["flavour"],
         cfg=cfg_json("flavour", "compare"),
-    localrule: True
-    log:
-        "logs/compare_report.log",
-    conda:
-        ENV
     shell:
         "python -m cbev compare --results {input.results:q} --expected {input.reference:q} "
         "--flavour {params.flavour} --out-md {output.md:q} --out-csv {output.csv:q} --exit-zero "
@@ -169,9 +169,9 @@ rule compare_report:
 rule compare:
     input:
         rules.compare_report.output.csv,
-    localrule: True
     log:
         "logs/compare.log",
+    localrule: True
     conda:
         ENV
     shell:
@@ -192,13 +192,13 @@ rule claims:
     output:
         md=report("tables/claims.md", category="Claims"),
         csv="tables/claims.csv",
-    params:
-        cfg=cfg_json("claims"),
-    localrule: True
     log:
         "logs/claims.log",
+    localrule: True
     conda:
         ENV
+    params:
+        cfg=cfg_json("claims"),
     shell:
         "python -m cbev claims --results {input.tables:q} {input.runs:q} --out-md {output.md:q} "
         "--out-csv {output.csv:q} --config-json {params.cfg:q} > {log:q} 2>&1"
@@ -210,14 +210,14 @@ rule claims:
 rule update_expected:
     input:
         RESULT_TABLES,
+    log:
+        "logs/update_expected.log",
+    localrule: True
+    conda:
+        ENV
     params:
         flavour=lambda wc: config["flavour"],
         out=lambda wc: COMPARE_REFERENCE,
-    localrule: True
-    log:
-        "logs/update_expected.log",
-    conda:
-        ENV
     shell:
         "python -m cbev update-expected --results {input:q} --flavour {params.flavour} "
         "--out {params.out:q} 2>&1 | tee {log:q}"

@@ -11,6 +11,17 @@ rule train:
     output:
         model="results/models/{train}/{orientation}/{stage}/{variant}/seed{seed}/model.pt",
         log_csv="results/models/{train}/{orientation}/{stage}/{variant}/seed{seed}/log.csv",
+    log:
+        "logs/train/{train}_{orientation}_{stage}_{variant}_seed{seed}.log",
+    benchmark:
+        "results/benchmarks/train_{train}_{orientation}_{stage}_{variant}_seed{seed}.tsv"
+    conda:
+        ENV
+    threads: 1
+    resources:
+        gpu=launcher_gpus(),
+        mem_mb=16000,
+        runtime=1440,
     params:
         prepared=lambda wc: f"{PREPARED}/{split_setting(wc.train)[0]}",
         benchmark=lambda wc: split_setting(wc.train)[1],
@@ -21,17 +32,6 @@ rule train:
         pretrained=lambda wc, input: f"--pretrained-model {shlex.quote(input.pretrained)}" if input.pretrained else "",
         cfg=lambda wc: variant_config_json(wc.variant, wc.stage, wc.seed),
         launcher=config["train"]["launcher"],
-    threads: 1
-    resources:
-        gpu=launcher_gpus(),
-        mem_mb=16000,
-        runtime=1440,
-    log:
-        "logs/train/{train}_{orientation}_{stage}_{variant}_seed{seed}.log",
-    benchmark:
-        "results/benchmarks/train_{train}_{orientation}_{stage}_{variant}_seed{seed}.tsv"
-    conda:
-        ENV
     shell:
         "{params.launcher} -m cbev train {wildcards.stage} --prepared {params.prepared:q} "
         "--benchmark {params.benchmark} --orientation {wildcards.orientation} --out {params.out:q} "

@@ -5,13 +5,13 @@
 rule fetch_weights:
     output:
         f"{config['model']['backbone'].get('weights_dir') or 'weights'}/{{name}}.pth",
-    params:
-        cfg=cfg_json("model"),
-    localrule: True
     log:
         "logs/fetch_weights_{name}.log",
+    localrule: True
     conda:
         ENV
+    params:
+        cfg=cfg_json("model"),
     shell:
         "python -m cbev fetch-weights --out {output:q} --config-json {params.cfg:q} > {log:q} 2>&1"
 
