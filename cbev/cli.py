@@ -84,15 +84,13 @@ def _fetch_weights(args: argparse.Namespace, config: dict) -> None:
 
 @command("synth")
 def _synth(args: argparse.Namespace, config: dict) -> None:
-    from cbev.data import synthetic
+    from cbev.data.registry import entry
 
-    writer = {"vigor": synthetic.write_vigor, "cvusa": synthetic.write_cvusa,
-              "cvact": synthetic.write_cvact}[args.dataset]
     # Writers put dataset <name> into <out_dir>/<name>; --out names that folder itself.
     out = Path(args.out)
     if out.name != args.dataset:
         raise CbevError(f"--out must end in /{args.dataset}", key="--out")
-    writer(out.parent, config["synthetic"], config["synthetic"]["seed"])
+    entry(args.dataset).write_synthetic(out.parent, config["synthetic"], config["synthetic"]["seed"])
 
 
 @command("prepare")
@@ -288,6 +286,9 @@ def _conda_env(args: argparse.Namespace, config: dict) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from cbev.data.registry import names
+
+    dataset_names = names()
     parser = argparse.ArgumentParser(prog="cbev", description=__doc__.splitlines()[0])
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument("--config", action="append", default=[], metavar="YAML",
@@ -298,10 +299,10 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     sub.add_parser("check-config", parents=[common], help="validate the configuration and exit")
     p = sub.add_parser("synth", parents=[common], help="write one synthetic dataset in its real format")
-    p.add_argument("--dataset", required=True, choices=["vigor", "cvusa", "cvact"])
+    p.add_argument("--dataset", required=True, choices=dataset_names)
     p.add_argument("--out", required=True)
     p = sub.add_parser("prepare", parents=[common], help="validate a dataset and write its prepared arrays")
-    p.add_argument("--dataset", required=True, choices=["vigor", "cvusa", "cvact"])
+    p.add_argument("--dataset", required=True, choices=dataset_names)
     p.add_argument("--out", required=True)
     p = sub.add_parser("train", parents=[common], help="train stage 1 (baseline) or stage 2 (C-BEV)")
     p.add_argument("stage", choices=["stage1", "stage2"])

@@ -12,7 +12,7 @@ import subprocess
 from dataclasses import dataclass
 from pathlib import Path
 
-from cbev.data.layout import MARKERS
+from cbev.data.registry import REGISTRY
 
 # Image folders, relative to a dataset root, whose files are counted (VIGOR: per city, either layout).
 IMAGE_GLOBS = {
@@ -95,7 +95,8 @@ def weights_check(config: dict) -> Check:
 
 def dataset_checks(config: dict) -> list[Check]:
     checks = []
-    for name, markers in MARKERS.items():
+    for name, dataset in REGISTRY.items():
+        markers = dataset.markers
         root = config["datasets"][name]["root"]
         what = f"dataset {name}"
         if root is None:
@@ -105,7 +106,7 @@ def dataset_checks(config: dict) -> list[Check]:
         if not root.is_dir():
             checks.append(Check("PROBLEM", what, f"{root} [datasets.{name}.root] does not exist or is not a folder"))
             continue
-        if not any((root / m).exists() for m in markers):
+        if dataset.found_marker(root) is None:
             checks.append(Check("PROBLEM", what, f"{root}: not a {name} dataset (none of {', '.join(markers)})"))
             continue
         counts = [sum(1 for _ in root.glob(g)) for g in IMAGE_GLOBS[name]]

@@ -22,12 +22,12 @@ from PIL import Image, ImageFile
 from tqdm import tqdm
 
 from cbev.data.index import DatasetIndex
+from cbev.data.registry import entry
 from cbev.errors import DataError
 from cbev.io import atomic_folder, write_csv
 
 ImageFile.LOAD_TRUNCATED_IMAGES = False  # a truncated file is an error, never a grey half-image
 
-DATASETS = ("vigor", "cvusa", "cvact")
 ARRAY_NAMES = ("pano", "aerial_stage1", "aerial_stage2", "aerial_cross")
 
 
@@ -40,24 +40,13 @@ def dataset_root(config: dict, name: str) -> Path:
 
 
 def load_index(name: str, root: Path, config: dict) -> DatasetIndex:
-    """Read a dataset's labels with its format's loader."""
+    """Read a dataset's labels with its format's loader (cbev.data.registry)."""
+    found = entry(name)
     root = Path(root)
     if not root.is_dir():
         raise DataError("dataset root does not exist or is not a folder", path=root,
                         key=f"datasets.{name}.root")
-    if name == "vigor":
-        from cbev.data.vigor import load_vigor
-
-        return load_vigor(root, labels=config["datasets"]["vigor"]["labels"])
-    if name == "cvusa":
-        from cbev.data.cvusa import load_cvusa
-
-        return load_cvusa(root)
-    if name == "cvact":
-        from cbev.data.cvact import load_cvact
-
-        return load_cvact(root)
-    raise DataError(f"unknown dataset {name!r} (expected one of {DATASETS})")
+    return found.load(root, config["datasets"][name])
 
 
 def _local_metres(lat: np.ndarray, lon: np.ndarray, lat0: float, lon0: float) -> tuple[np.ndarray, np.ndarray]:
@@ -200,7 +189,7 @@ def prepare_dataset(name: str, config: dict, out_dir: str | Path, threads: int =
             if not (queries[f"split_{b}"] == part).any():
                 raise DataError(f"benchmark {b!r} has an empty {part} split", path=root)
 
-    pano_spec = ImageSpec("panorama", square=False, aspect=2.0 if name == "vigor" else None)
+    pano_spec = ImageSpec("panorama", square=False, aspect=entry(name).pano_aspect)
     aerial_spec = ImageSpec("aerial", square=True)
     pano_paths = [root / p for p in queries["path"]]
     aerial_paths = [root / p for p in references["path"]]

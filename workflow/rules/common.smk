@@ -10,6 +10,7 @@ from pathlib import Path
 from cbev.config import check_consistency, deep_merge, SCHEMA_PATH
 from cbev.data.layout import check_roots
 from cbev.data.prepare import ARRAY_NAMES
+from cbev.data.registry import names as dataset_names
 from cbev.models.weights import weights_file
 from cbev.experiments import (
     aerial_arrays,
@@ -27,7 +28,7 @@ check_roots(config)  # a dataset layout error surfaces in a dry run, before any 
 
 DATA = config["data_dir"]
 PREPARED = f"{DATA}/prepared"
-DATASETS = ["vigor", "cvusa", "cvact"]
+DATASETS = list(dataset_names())  # cbev/data/registry.py
 ENV = "../envs/cbev.yaml"
 
 

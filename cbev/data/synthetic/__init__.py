@@ -23,10 +23,11 @@ DEFAULTS: dict = {
 
 
 def generate_all(out_dir: str | Path, cfg: dict, seed: int | None = None) -> dict[str, Path]:
-    """Write all three synthetic datasets under out_dir; `seed` defaults to cfg['seed']."""
+    """Write every registered dataset's synthetic stand-in under out_dir; `seed` defaults to cfg['seed']."""
+    from cbev.data.registry import REGISTRY
+
     seed = int(cfg.get("seed", 0) if seed is None else seed)
-    return {"vigor": write_vigor(out_dir, cfg, seed), "cvusa": write_cvusa(out_dir, cfg, seed),
-            "cvact": write_cvact(out_dir, cfg, seed)}
+    return {name: dataset.write_synthetic(out_dir, cfg, seed) for name, dataset in REGISTRY.items()}
 
 
 def write_sample_figure(*args, **kwargs):

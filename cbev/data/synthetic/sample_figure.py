@@ -12,27 +12,17 @@ import numpy as np
 from PIL import Image
 
 from cbev.data.index import DatasetIndex
+from cbev.data.registry import recognise
 from cbev.errors import DataError
 from cbev.io import atomic_path
 
 
 def load_any(root: str | Path) -> DatasetIndex:
-    """Index of the dataset under `root`, its format recognised from its marker files."""
+    """Index of the dataset under `root`, its format recognised from its marker files (VIGOR: the
+    corrected labels where the copy has them)."""
     root = Path(root)
-    if (root / "ACT_data.mat").is_file():
-        from cbev.data.cvact import load_cvact
-
-        return load_cvact(root)
-    if (root / "splits" / "train-19zl.csv").is_file():
-        from cbev.data.cvusa import load_cvusa
-
-        return load_cvusa(root)
-    if (root / "splits__corrected").is_dir() or (root / "splits").is_dir():
-        from cbev.data.vigor import load_vigor
-
-        return load_vigor(root, labels="corrected" if (root / "splits__corrected").is_dir() else "original")
-    raise DataError("not a VIGOR, CVUSA or CVACT root (no splits folder, train-19zl.csv or ACT_data.mat)",
-                    path=root)
+    found = recognise(root)
+    return found.load(root, {"labels": "corrected" if (root / "splits__corrected").is_dir() else "original"})
 
 
 def write_sample_figure(source: DatasetIndex | str | Path, out_png: str | Path, n: int = 4,
