@@ -287,6 +287,7 @@ def _conda_env(args: argparse.Namespace, config: dict) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     from cbev.data.registry import names
+    from cbev.report.table_specs import TABLES
 
     dataset_names = names()
     parser = argparse.ArgumentParser(prog="cbev", description=__doc__.splitlines()[0])
@@ -342,7 +343,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--prepared", nargs="+", required=True, metavar="NAME=DIR")
     p.add_argument("--out", required=True)
     p = sub.add_parser("render-table", parents=[common], help="render table N (Markdown and LaTeX)")
-    p.add_argument("number", type=int, choices=range(1, 8))
+    p.add_argument("number", type=int, choices=sorted(TABLES))
     p.add_argument("--results", nargs="*", default=[])
     p.add_argument("--out-dir", required=True)
     p = sub.add_parser("sample-figure", parents=[common], help="PNG of aerial + panorama pairs, camera marked")

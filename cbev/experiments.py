@@ -97,17 +97,22 @@ def aerial_arrays(variant: str) -> tuple[str, str]:
     return "aerial_stage1", "aerial_stage2"
 
 
+# The evaluation jobs each table's rows come from (Table 5's come from the prepared data, not from jobs).
+_TABLE_ROWS = {
+    1: lambda jobs: jobs["table"] == 1,
+    2: lambda jobs: jobs["table"] == 2,
+    3: lambda jobs: ((jobs["table"] == 1) & (jobs["orientation"] == "known")) | (jobs["table"] == 3),
+    4: lambda jobs: jobs["table"] == 1,
+    6: lambda jobs: jobs["table"] == 6,
+    7: lambda jobs: ((jobs["table"] == 1) & jobs["train"].str.startswith("vigor") & (jobs["variant"] == DEFAULT))
+    | (jobs["table"] == 7),
+}
+EVALUATED_TABLES: tuple[int, ...] = tuple(sorted(_TABLE_ROWS))
+
+
 def table_evaluations(config: dict, table: int) -> pd.DataFrame:
-    """The evaluation jobs whose rows a table shows."""
+    """The evaluation jobs whose rows a table shows (a table of EVALUATED_TABLES)."""
+    if table not in _TABLE_ROWS:
+        raise ValueError(f"table {table} has no evaluation jobs (those that do: {EVALUATED_TABLES})")
     jobs = evaluation_jobs(config)
-    vigor = jobs["train"].str.startswith("vigor")
-    default = jobs["variant"] == DEFAULT
-    select = {
-        1: (jobs["table"] == 1),
-        2: (jobs["table"] == 2),
-        3: ((jobs["table"] == 1) & (jobs["orientation"] == "known")) | (jobs["table"] == 3),
-        4: (jobs["table"] == 1),
-        6: (jobs["table"] == 6),
-        7: ((jobs["table"] == 1) & vigor & default) | (jobs["table"] == 7),
-    }[table]
-    return jobs[select]
+    return jobs[_TABLE_ROWS[table](jobs)]

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from cbev.config import REPO_ROOT
+from cbev.config import REPO_ROOT, load_config
 
 TABLES = [f"table{n}.{ext}" for n in range(1, 8) for ext in ("md", "tex")]
 
@@ -211,3 +211,19 @@ def test_slurm_profile_places_cpu_and_gpu_rules_and_counts_the_launchers_gpus(ti
     assert resources["train"] and all("slurm_partition=gpu" in r and "gpu=4" in r for r in resources["train"])
     assert all("slurm_partition=gpu" in r and "gpu=1" in r for r in resources["evaluate"])
     assert all("slurm_partition=cpu" in r and "gpu=" not in r for r in resources["prepare_dataset"])
+
+
+def test_every_table_of_the_specs_has_its_target_rule_and_no_other():
+    """`snakemake tableN` exists for each table spec (Snakemake targets are rule names, so these few rules
+    are written out; the table numbers everywhere else come from the specs and the experiment grid)."""
+    from cbev.experiments import EVALUATED_TABLES, table_evaluations
+    from cbev.report.table_specs import TABLES
+
+    text = (REPO_ROOT / "workflow" / "rules" / "report.smk").read_text()
+    assert sorted(int(n) for n in re.findall(r"^rule table(\d+):", text, flags=re.M)) == sorted(TABLES)
+    config = load_config()
+    assert set(EVALUATED_TABLES) == set(TABLES) - {5}  # Table 5 is computed from the prepared data
+    for number in EVALUATED_TABLES:
+        assert len(table_evaluations(config, number)) > 0
+    with pytest.raises(ValueError, match="table 5 has no evaluation jobs"):
+        table_evaluations(config, 5)

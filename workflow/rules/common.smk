@@ -12,7 +12,9 @@ from cbev.data.layout import check_roots
 from cbev.data.prepare import ARRAY_NAMES
 from cbev.data.registry import names as dataset_names
 from cbev.models.weights import weights_file
+from cbev.report.table_specs import TABLES
 from cbev.experiments import (
+    EVALUATED_TABLES,
     aerial_arrays,
     evaluation_jobs,
     pose_only,

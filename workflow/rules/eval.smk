@@ -44,7 +44,7 @@ rule collect_table:
     log:
         "logs/collect_table{number}.log",
     wildcard_constraints:
-        number="[123467]",
+        number="|".join(map(str, EVALUATED_TABLES)),
     conda:
         ENV
     shell:

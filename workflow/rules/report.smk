@@ -127,7 +127,7 @@ rule figures:
 
 rule tables:
     input:
-        expand("tables/table{n}.{ext}", n=range(1, 8), ext=["md", "tex"]),
+        expand("tables/table{n}.{ext}", n=sorted(TABLES), ext=["md", "tex"]),
         "tables/claims.md",
         rules.figures.input,
 
@@ -137,7 +137,7 @@ rule tables:
 COMPARE_REFERENCE = (
     "results/published.csv" if config["flavour"] == "paper" else f"tests/expected/{config['flavour']}.csv"
 )
-RESULT_TABLES = expand("results/data/table{n}.csv", n=range(1, 8))
+RESULT_TABLES = expand("results/data/table{n}.csv", n=sorted(TABLES))
 
 
 # `snakemake compare` = compare_report + compare. Snakemake deletes the outputs of a failed job,
