@@ -21,7 +21,9 @@ from cbev.models.matching import match_geometry
 
 @pytest.fixture(scope="module")
 def bench_matching():
-    return runtime._script("bench_matching")
+    from cbev.bench import matching
+
+    return matching
 
 
 def test_flop_floor_hand_computed(bench_matching):

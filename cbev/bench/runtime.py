@@ -23,17 +23,14 @@ mean much. `rule_wall_times` adds the default run's per-rule wall times from Sna
 """
 from __future__ import annotations
 
-import importlib.util
 import os
 import platform
 import re
 import statistics
-import sys
 import time
 from contextlib import contextmanager, nullcontext
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from types import ModuleType
 from typing import Callable, Iterator
 
 import pandas as pd
@@ -41,6 +38,8 @@ import torch
 import torch.nn.functional as F
 from tabulate import tabulate
 
+from cbev.bench import matching as bm
+from cbev.bench.retrieval import PeakRSS, chunked_gemm, unit_vectors
 from cbev.config import REPO_ROOT, load_config
 from cbev.errors import DataError
 from cbev.host import cpu_facts, describe_cpu
@@ -71,24 +70,6 @@ SECTIONS = {"encoders": "Encoders (per image, inference)", "matching": "Matching
             "retrieval": "Stage-1 retrieval", "training": "Training throughput",
             "estimate": "Scalability estimate (paper, section 4)"}
 RUNTIME_COLUMNS = ["section", "name", "device", "value", "unit", "paper_value", "ratio", "notes"]
-
-
-def _script(name: str) -> ModuleType:
-    """A module of benchmarks/ (the matching and retrieval benchmarks), imported once by file path."""
-    if name in sys.modules:
-        return sys.modules[name]
-    path = REPO_ROOT / "benchmarks" / f"{name}.py"
-    spec = importlib.util.spec_from_file_location(name, path)
-    if spec is None or spec.loader is None:
-        raise ImportError(f"cannot import {path}")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[name] = module  # dataclasses look their module up while the file executes
-    try:
-        spec.loader.exec_module(module)
-    except BaseException:
-        del sys.modules[name]
-        raise
-    return module
 
 
 # ---------------------------------------------------------------------------------------------- settings
@@ -322,20 +303,19 @@ def measure_retrieval(n_queries_full: int, n_refs: int, dim: int, k: int, scale:
     """
     if not 0 < scale <= 1:
         raise ValueError(f"scale = {scale} must be in (0, 1]")
-    bench = _script("bench_retrieval")
     device = torch.device(device)
     g = torch.Generator().manual_seed(seed)
     n_queries = max(1, round(n_queries_full * scale))
-    references = bench.unit_vectors(n_refs, dim, g).to(device)
-    queries = bench.unit_vectors(n_queries, dim, g).to(device)
+    references = unit_vectors(n_refs, dim, g).to(device)
+    queries = unit_vectors(n_queries, dim, g).to(device)
     positives = torch.randint(0, n_refs, (n_queries,), generator=g)
     rows, cols = choose_chunks(n_queries, n_refs, 4, budget)
     k = min(k, n_refs)
     gemm_s, retrieve_s, extra, rss_start = [], [], 0, float("nan")
     for _ in range(repeat):
         if device.type == "cpu":
-            gemm_s.append(bench.chunked_gemm(queries, references, rows))
-            with bench.PeakRSS() as memory:
+            gemm_s.append(chunked_gemm(queries, references, rows))
+            with PeakRSS() as memory:
                 t0 = time.perf_counter()
                 retrieve(queries, references, positives, k, memory_budget=budget, progress=False)
                 retrieve_s.append(time.perf_counter() - t0)
@@ -549,7 +529,6 @@ def run(settings: Settings, progress: Callable[[str], None] | None = None) -> Re
                              f"output {shape}; runs {_runs(enc[key], 1e3)} ms"))
 
     # 2. matching
-    bm = _script("bench_matching")
     rate = gemm_rate(device, settings.matching_repeat)
     say(f"matching: GEMM {rate / 1e9:.1f} GFLOP/s")
     rows.append(_row("matching", "float32 GEMM rate", rate / 1e9, "GFLOP/s", dev, None,
