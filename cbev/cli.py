@@ -110,8 +110,13 @@ def _collect(args: argparse.Namespace, config: dict) -> None:
 
     from cbev.results import aggregate_seeds
 
-    rows = pd.concat([read_results(p) for p in args.inputs], ignore_index=True)
-    write_csv(aggregate_seeds(rows), args.out, float_format="%.4f")
+    rows = aggregate_seeds(pd.concat([read_results(p) for p in args.inputs], ignore_index=True))
+    write_csv(rows, args.out, float_format="%.4f")
+    if args.markdown:
+        from cbev.io import write_text
+        from cbev.results import metrics_markdown
+
+        write_text(args.markdown, metrics_markdown(rows))
 
 
 @command("table5")
@@ -339,6 +344,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("collect", parents=[common], help="concatenate result CSVs into one")
     p.add_argument("inputs", nargs="+")
     p.add_argument("--out", required=True)
+    p.add_argument("--markdown", default=None, help="also write the rows as one Markdown table of metrics here")
     p = sub.add_parser("table5", parents=[common], help="aerial side lengths per split (Table 5) as result rows")
     p.add_argument("--prepared", nargs="+", required=True, metavar="NAME=DIR")
     p.add_argument("--out", required=True)

@@ -68,3 +68,17 @@ def aggregate_seeds(frame: pd.DataFrame) -> pd.DataFrame:
     out["value"] = out["value"].round(4)
     out["value_std"] = out["value_std"].round(4)
     return out[RESULT_COLUMNS + ["value_std", "n_seeds"]]
+
+
+def metrics_markdown(frame: pd.DataFrame) -> str:
+    """Result rows as one Markdown table: a row per (dataset, split, orientation, method, variant), a column
+    per metric (mean ± std where the rows hold several seeds)."""
+    from tabulate import tabulate
+
+    cell = frame["value"].map(lambda v: f"{v:.2f}")
+    if "value_std" in frame and frame["value_std"].notna().any():
+        cell = cell + frame["value_std"].map(lambda s: f" ± {s:.2f}" if pd.notna(s) else "")
+    keys = [c for c in KEY_COLUMNS if c != "metric"]
+    table = frame.assign(cell=cell).pivot_table(index=keys, columns="metric", values="cell", aggfunc="first",
+                                                sort=False).reset_index()
+    return tabulate(table.fillna(""), headers="keys", tablefmt="github", showindex=False) + "\n"

@@ -289,6 +289,27 @@ def test_seeds_are_aggregated_to_mean_and_std():
     assert len(out) == 1 and out["device"].iloc[0] == "host a | host b"
 
 
+def test_collected_rows_as_one_markdown_table_of_metrics():
+    import pandas as pd
+
+    from cbev.results import RESULT_COLUMNS, aggregate_seeds, metrics_markdown
+
+    base = {c: "" for c in RESULT_COLUMNS}
+    rows = [{**base, "dataset": "vigor", "split": "cross-unseen", "orientation": o, "method": m, "metric": k,
+             "value": v + s, "seed": s}
+            for s in (0, 1) for o in ("known", "unknown") for m, k, v in
+            (("baseline", "r1", 1.0), ("cbev", "r1", 3.0), ("cbev", "median_m", 4.0))]
+    text = metrics_markdown(aggregate_seeds(pd.DataFrame(rows)))
+    lines = text.splitlines()
+    assert "median_m" in lines[0] and "r1" in lines[0]
+    assert len(lines) == 2 + 4  # header, rule, (baseline, cbev) x (known, unknown)
+    cbev_known = next(line for line in lines if "cbev" in line and "| known" in line)
+    assert "3.50 ± 0.71" in cbev_known and "4.50 ± 0.71" in cbev_known
+    header = [c.strip() for c in lines[0].strip("|").split("|")]
+    baseline = [c.strip() for c in next(line for line in lines if "baseline" in line).strip("|").split("|")]
+    assert baseline[header.index("r1")] == "1.50 ± 0.71" and baseline[header.index("median_m")] == ""
+
+
 def test_result_files_without_the_device_column_still_read(tmp_path):
     from cbev.results import RESULT_COLUMNS, read_results
 

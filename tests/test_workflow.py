@@ -146,6 +146,8 @@ PRETRAIN_RULES = ("synthesize_pretrain_world", "prepare_pretrain_world", "pretra
      {"render_table"}),
     ("table5", {"synthesize", "prepare_dataset", "side_lengths", "render_table", "table5"}, {"train"}),
     ("prepare", {"synthesize", "prepare_dataset", "prepare"}, {"train", "evaluate"}),
+    ("unseen_cities", {"synthesize", "prepare_dataset", "train", "evaluate_unseen_cities", *PRETRAIN_RULES},
+     {"evaluate", "render_table"}),
 ])
 def test_targets_plan_only_what_they_need(target, allowed, forbidden):
     jobs = _planned_jobs(target)
@@ -227,3 +229,11 @@ def test_every_table_of_the_specs_has_its_target_rule_and_no_other():
         assert len(table_evaluations(config, number)) > 0
     with pytest.raises(ValueError, match="table 5 has no evaluation jobs"):
         table_evaluations(config, 5)
+
+
+def test_unseen_city_validation_refuses_a_pretraining_that_saw_those_cities():
+    """The pretraining world's test-style cities validate cross-area models only while no training used them."""
+    proc = _snakemake(["-n", "--nolock", "unseen_cities", "--config", "pretrain={'benchmark': 'same'}"], REPO_ROOT)
+    assert proc.returncode != 0
+    assert "pretrain.benchmark: cross" in proc.stdout + proc.stderr
+    assert _planned_jobs("unseen_cities")["evaluate_unseen_cities"] == 2  # known and unknown orientation

@@ -15,6 +15,7 @@ from cbev.models.weights import weights_file
 from cbev.report.table_specs import TABLES
 from cbev.experiments import (
     EVALUATED_TABLES,
+    ORIENTATIONS,
     aerial_arrays,
     evaluation_jobs,
     pose_only,
@@ -204,3 +205,20 @@ EVALS = evaluation_jobs(config)
 def has_reference():
     """Whether `compare` has something to compare against for this flavour."""
     return config["flavour"] == "paper" or Path(f"tests/expected/{config['flavour']}.csv").exists()
+
+
+def unseen_city_inputs(wildcards):
+    """The pretraining world's prepared arrays, as a validation set of cities no training saw: its
+    Chicago- and San Francisco-style cities (the `cross` test split), where the pretraining trains on its
+    two other cities only. Refused where that does not hold."""
+    if config["datasets"]["vigor"]["root"] is not None:
+        raise ValueError("unseen_cities validates the synthetic VIGOR models; datasets.vigor.root is a real dataset")
+    pre = config["pretrain"]
+    if pre["enabled"] and pre["benchmark"] != "cross":
+        raise ValueError(
+            f"unseen_cities needs pretrain.benchmark: cross (it is {pre['benchmark']!r}: the pretraining "
+            "then trains on the cities this validation would measure)"
+        )
+    return [f"{PRETRAIN}/prepared/vigor/{name}" for name in ("queries.csv", "references.csv")] + [
+        f"{PRETRAIN}/prepared/vigor/{a}.npy" for a in ARRAY_NAMES
+    ]

@@ -49,3 +49,48 @@ rule collect_table:
         ENV
     shell:
         "python -m cbev collect {input:q} --out {output:q} > {log:q} 2>&1"
+
+
+# `snakemake unseen_cities` (not part of `tables`): the cross-area models on cities no training saw, the
+# pretraining world's test-style cities. The split's own validation holds out blocks of the training
+# cities, so it cannot judge a cross-area choice; this can (validation only: no table reads it).
+rule evaluate_unseen_cities:
+    input:
+        prepared=unseen_city_inputs,
+        stage1=lambda wc: model_path("vigor-cross", wc.orientation, "stage1", "default", wc.seed),
+        stage2=lambda wc: model_path("vigor-cross", wc.orientation, "stage2", "default", wc.seed),
+    output:
+        "results/validation/unseen_cities/{orientation}/seed{seed}.csv",
+    log:
+        "logs/validation/unseen_cities_{orientation}_seed{seed}.log",
+    benchmark:
+        "results/benchmarks/validation_unseen_cities_{orientation}_seed{seed}.tsv"
+    conda:
+        ENV
+    threads: 1
+    resources:
+        gpu=1,
+        mem_mb=16000,
+        runtime=240,
+    params:
+        prepared=f"{PRETRAIN}/prepared/vigor",
+        cfg=lambda wc: variant_config_json("default", "stage2", wc.seed, evaluation=True),
+    shell:
+        "python -m cbev evaluate --prepared {params.prepared:q} --benchmark cross "
+        "--orientation {wildcards.orientation} --stage1 {input.stage1:q} --stage2 {input.stage2:q} "
+        "--label-dataset vigor --label-split cross-unseen --threads {threads} --config-json {params.cfg:q} "
+        "--out {output:q} > {log:q} 2>&1"
+
+
+rule unseen_cities:
+    input:
+        expand("results/validation/unseen_cities/{orientation}/seed{seed}.csv", orientation=ORIENTATIONS, seed=SEEDS),
+    output:
+        csv="results/data/unseen_cities.csv",
+        md="tables/unseen_cities.md",
+    log:
+        "logs/validation/unseen_cities.log",
+    conda:
+        ENV
+    shell:
+        "python -m cbev collect {input:q} --out {output.csv:q} --markdown {output.md:q} > {log:q} 2>&1"
