@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import copy
 import math
+import json
 import re
 from dataclasses import replace
 from pathlib import Path
@@ -424,3 +425,25 @@ def test_sample_figure(written, tmp_path):
     out = write_sample_figure(written / "vigor", tmp_path / "fig.png", n=2, seed=0)
     with Image.open(out) as im:
         assert im.format == "PNG" and im.width > 200
+
+
+def test_style_jitter_varies_the_cities_and_zero_changes_nothing(written, tmp_path):
+    from cbev.data.synthetic.styles import varied_style
+
+    base = VIGOR_STYLES["NewYork"]
+    assert varied_style(base, np.random.default_rng(0), 0.0) is base
+    a = varied_style(base, np.random.default_rng(0), 0.4)
+    assert a == varied_style(base, np.random.default_rng(0), 0.4)  # seeded
+    assert a.roof_palette != base.roof_palette and a.grid_angle_deg != base.grid_angle_deg
+    assert all(0.02 <= v <= 0.98 for c in a.roof_palette + a.facade_palette for v in c)
+    # An explicit 0 writes the very files of the hand-set styles; a strength changes the cities' look.
+    write_vigor(tmp_path / "zero", {**MICRO["vigor"], "style_jitter": 0.0}, 0)
+    ref, zero = _files(written / "vigor"), _files(tmp_path / "zero" / "vigor")
+    assert sorted(ref) == sorted(zero)
+    assert [k for k in ref if ref[k] != zero[k]] == ["synthetic.json"]  # only the recorded config differs
+    write_vigor(tmp_path / "varied", {**MICRO["vigor"], "style_jitter": 0.4}, 0)
+    varied = _files(tmp_path / "varied" / "vigor")
+    tiles = [k for k in ref if "/satellite/" in k]
+    assert sum(varied.get(k) != ref[k] for k in tiles) == len(tiles)
+    meta = json.loads((tmp_path / "varied" / "vigor" / "synthetic.json").read_text())
+    assert {c["style"] for c in meta["cities"].values()} == {f"{n}-varied" for n in VIGOR_STYLES}

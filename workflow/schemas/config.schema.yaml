@@ -126,6 +126,12 @@ properties:
           panos_per_region: {$ref: "#/$defs/posint", description: "panoramas drawn in each tile's central quarter"}
           aerial_px: {$ref: "#/$defs/posint", description: "side of the written aerials in pixels"}
           pano_size: {$ref: "#/$defs/size2", description: "(height, width) of the written panoramas"}
+          style_jitter:
+            type: number
+            minimum: 0
+            maximum: 0.9
+            default: 0
+            description: "vary each city's style by this strength (palettes, surfaces, grid angle, blocks, heights; 0: the hand-set styles); meant for the pretraining world (pretrain.vigor)"
       cvusa:
         type: object
         additionalProperties: false

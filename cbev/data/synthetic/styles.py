@@ -194,6 +194,33 @@ def suburb_style(rng: np.random.Generator, name: str, grass_rgb: RGB | None = No
     return style
 
 
+def varied_style(style: Style, rng: np.random.Generator, amount: float) -> Style:
+    """A seeded variation of `style` of strength `amount` (0: the style itself): every palette colour and
+    surface jittered per channel, roofs and facades brightened or darkened as a whole, the grid turned and
+    blocks and heights scaled. For a pretraining world whose cities should not share one look."""
+    if amount <= 0:
+        return style
+    roof_gain, facade_gain = rng.uniform(1.0 - amount, 1.0 + amount, 2)
+
+    def shade(colours: tuple, gain: float) -> tuple:
+        return tuple(_jitter_rgb(rng, tuple(float(v) for v in np.clip(np.asarray(c) * gain, 0.02, 0.98)), amount)
+                     for c in colours)
+
+    return replace(
+        style, name=f"{style.name}-varied",
+        block_u_m=_jitter_range(rng, style.block_u_m, amount / 2),
+        block_v_m=_jitter_range(rng, style.block_v_m, amount / 2),
+        grid_angle_deg=float(style.grid_angle_deg + rng.uniform(-45.0, 45.0) * amount),
+        height_median_m=float(style.height_median_m * rng.uniform(1.0 - amount / 2, 1.0 + amount / 2)),
+        roof_palette=shade(style.roof_palette, roof_gain),
+        facade_palette=shade(style.facade_palette, facade_gain),
+        grass_rgb=_jitter_rgb(rng, style.grass_rgb, amount),
+        road_rgb=_jitter_rgb(rng, style.road_rgb, amount),
+        sidewalk_rgb=_jitter_rgb(rng, style.sidewalk_rgb, amount),
+        paved_rgb=_jitter_rgb(rng, style.paved_rgb, amount),
+    )
+
+
 def canberra_style(rng: np.random.Generator, name: str) -> Style:
     """Leafy, low-rise Canberra suburbs: wide verges, detached houses, terracotta and grey roofs."""
     style = suburb_style(rng, name, grass_rgb=(0.30, 0.36, 0.16))

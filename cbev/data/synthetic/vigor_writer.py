@@ -26,11 +26,11 @@ import numpy as np
 from cbev import geo
 from cbev.data.synthetic import files
 from cbev.data.synthetic.aerial import crop_tile
-from cbev.data.synthetic.city import (IDS, PANO, PLACE, SPLIT, City, build_city, camera_cells, rng_for,
-                                     street_view)
+from cbev.data.synthetic.city import (IDS, PANO, PLACE, SPLIT, STYLE, City, build_city, camera_cells,
+                                     rng_for, street_view)
 from cbev.data.synthetic.georef import Frame, coord
 from cbev.data.synthetic.panorama import MAX_RANGE_M, PanoramaSpec
-from cbev.data.synthetic.styles import VIGOR_STYLES
+from cbev.data.synthetic.styles import VIGOR_STYLES, varied_style
 from cbev.errors import ConfigError
 from cbev.io import atomic_folder
 
@@ -133,21 +133,25 @@ def write_vigor(out_dir: str | Path, cfg: dict, seed: int) -> Path:
         meta = {"generator": "cbev.data.synthetic", "seed": int(seed), "config": cfg, "cities": {}}
         for place, (name, lat, lon) in enumerate(CITIES):
             meta["cities"][name] = _write_city(root, name, lat, lon, place, tiles, per_region, aerial_px,
-                                               spec, seed)
+                                               spec, seed, float(cfg.get("style_jitter", 0.0)))
         (root / "synthetic.json").write_text(json.dumps(meta, indent=1, sort_keys=True) + "\n")
     return target
 
 
-def vigor_city(place: int, tiles_per_side: int, seed: int) -> tuple[City, int]:
-    """The world and mosaic of VIGOR city number `place` (index into CITIES) and its margin in cells."""
+def vigor_city(place: int, tiles_per_side: int, seed: int, style_jitter: float = 0.0) -> tuple[City, int]:
+    """The world and mosaic of VIGOR city number `place` (index into CITIES) and its margin in cells;
+    `style_jitter` > 0 varies the city's style (synthetic.vigor.style_jitter, see `varied_style`)."""
     name, lat, lon = CITIES[place]
     frame, margin = city_frame(lat, lon, tiles_per_side)
-    return build_city(name, VIGOR_STYLES[name], frame, seed, "vigor", place), margin
+    style = VIGOR_STYLES[name]
+    if style_jitter > 0:  # its own seed stream: without it every other draw is unchanged
+        style = varied_style(style, rng_for(seed, "vigor", place, STYLE), style_jitter)
+    return build_city(name, style, frame, seed, "vigor", place), margin
 
 
 def _write_city(root: Path, name: str, lat: float, lon: float, place: int, tiles: int, per_region: int,
-                aerial_px: int, spec: PanoramaSpec, seed: int) -> dict:
-    city, margin = vigor_city(place, tiles, seed)
+                aerial_px: int, spec: PanoramaSpec, seed: int, style_jitter: float = 0.0) -> dict:
+    city, margin = vigor_city(place, tiles, seed, style_jitter)
     frame = city.frame
 
     # Aerial tiles; the satellite list runs south to north, west to east, as the real lists do.
