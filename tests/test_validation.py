@@ -65,9 +65,11 @@ class MeanColour(torch.nn.Module):
         return F.normalize(x.mean(dim=(2, 3)), dim=1)
 
 
-def _build(stage: str, data: PreparedData, orientation: str = "known", n: int = 64) -> Validator:
+def _build(stage: str, data: PreparedData, orientation: str = "known", n: int = 64,
+           pose_temperature: float | None = None) -> Validator:
     aerial = "aerial_stage1" if stage == "stage1" else "aerial_stage2"
-    return Validator.build(stage, data, "same", orientation, aerial, n, seed=0, device=torch.device("cpu"))
+    return Validator.build(stage, data, "same", orientation, aerial, n, seed=0, device=torch.device("cpu"),
+                           pose_temperature=pose_temperature)
 
 
 # ------------------------------------------------------------------------------------------- stage 1
@@ -120,11 +122,11 @@ def test_positive_ranks_count_strictly_more_similar():
 
 
 # ------------------------------------------------------------------------------------------- stage 2
-@pytest.mark.parametrize("orientation", ["known", "unknown"])
-def test_stage2_metrics_equal_brute_force_and_the_evaluation(config, orientation):
+@pytest.mark.parametrize("orientation, pose_temperature", [("known", None), ("unknown", None), ("unknown", 0.003)])
+def test_stage2_metrics_equal_brute_force_and_the_evaluation(config, orientation, pose_temperature):
     data = tiny_data()
     model = random_model("stage2", config, orientation).eval()
-    validator = _build("stage2", data, orientation, n=6)
+    validator = _build("stage2", data, orientation, n=6, pose_temperature=pose_temperature)
     # All four validation queries (fewer than 6); six candidates: their positives, then two more training aerials.
     np.testing.assert_array_equal(validator.rows, [4, 5, 6, 7])
     assert len(validator.candidates) == 6 and set(validator.candidates) <= set(range(TRAIN_REFS))
@@ -143,7 +145,8 @@ def test_stage2_metrics_equal_brute_force_and_the_evaluation(config, orientation
     # The median error: what the evaluation computes for these queries against these aerials.
     found = {}
     _pose_rows(model, data, rows, cand, validator.positives, headings, f_a, f_b, mask[:1],
-               lambda method, metric, value: found.setdefault((method, metric), value), 8, torch.device("cpu"))
+               lambda method, metric, value: found.setdefault((method, metric), value), 8, torch.device("cpu"),
+               pose_temperature or model.temperature)  # the readout evaluation uses (eval.pose_temperature)
     assert out["val_median_m"] == pytest.approx(found[("cbev", "median_m")], rel=1e-5)
     assert out["val_median_m"] > 0
 
