@@ -56,13 +56,14 @@ def dataset_root(name):
     return root if root is not None else f"{DATA}/synthetic/{name}"
 
 
-def prepared(name, filename):
-    return f"{PREPARED}/{name}/{filename}"
+def prepared(name, filename, base=PREPARED):
+    return f"{base}/{name}/{filename}"
 
 
-def prepared_inputs(name):
-    return [prepared(name, "queries.csv"), prepared(name, "references.csv")] + [
-        prepared(name, f"{a}.npy") for a in ARRAY_NAMES
+def prepared_inputs(name, base=PREPARED):
+    """The files `prepare` writes for dataset `name` under `base` (the benchmarks' or the pretraining world's)."""
+    return [prepared(name, "queries.csv", base), prepared(name, "references.csv", base)] + [
+        prepared(name, f"{a}.npy", base) for a in ARRAY_NAMES
     ]
 
 
@@ -219,6 +220,4 @@ def unseen_city_inputs(wildcards):
             f"unseen_cities needs pretrain.benchmark: cross (it is {pre['benchmark']!r}: the pretraining "
             "then trains on the cities this validation would measure)"
         )
-    return [f"{PRETRAIN}/prepared/vigor/{name}" for name in ("queries.csv", "references.csv")] + [
-        f"{PRETRAIN}/prepared/vigor/{a}.npy" for a in ARRAY_NAMES
-    ]
+    return prepared_inputs("vigor", f"{PRETRAIN}/prepared")
