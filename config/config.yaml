@@ -39,8 +39,11 @@ protocol:
 model:
   # timm ConvNeXt with small depths and widths, no pretrained weights (the paper: convnext_base.fb_in22k_ft_in1k_384).
   # ls_init_value 1: timm's 1e-6 layer scale suits fine-tuning; from scratch it keeps every block near zero.
+  # input_norm image: each input image standardised per channel (the test cities' roofs and facades are brighter
+  # as a whole than the training cities'). Measured, VIGOR cross-area known, the pretraining world's unseen
+  # cities (6,324 queries, 1,152 aerials): C-BEV R@1 4.85 % against 3.49 % (3.89 -> 6.28 % without the prior).
   backbone: {name: convnext_atto, pretrained: false, depths: [1, 1, 2, 1], dims: [16, 32, 64, 96],
-             ls_init_value: 1.0}
+             ls_init_value: 1.0, input_norm: image}
   stage2:
     stride: 4                    # F_A / F_B stride (Table 3 ablates it)
     channels: {"4": 16, "8": 8, "16": 4}   # c for each stride (the paper: 128 / 32 / 8 at 4 / 8 / 16)

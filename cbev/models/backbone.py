@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import timm
+import torch
 import torch.nn as nn
 
 from cbev.errors import DataError
@@ -14,8 +15,9 @@ def create_backbone(cfg: dict, features_only: bool = False, out_indices: tuple[i
     `depths` / `dims` override the architecture of timm's ConvNeXt (a small ConvNeXt without
     pretrained weights for CPU runs); `ls_init_value` its layer-scale init (timm's 1e-6 suits
     fine-tuning; a net trained from scratch in a few minutes learns faster with 1); `grad_checkpointing` timm's
-    activation checkpointing. Weights are loaded only when `pretrained` is true: from `weights_dir` when
-    set (see `weights_file`), else by timm's download.
+    activation checkpointing; `input_norm` "image" standardises each input image first (`standardise_images`).
+    Weights are loaded only when `pretrained` is true: from `weights_dir` when set (see `weights_file`), else
+    by timm's download.
     """
     kwargs = {}
     if cfg.get("depths"):
@@ -41,7 +43,27 @@ def create_backbone(cfg: dict, features_only: bool = False, out_indices: tuple[i
         # timm's activation checkpointing: recompute each stage in the backward pass (less memory for
         # batch 128 of ConvNeXt-B at 384 px, about a third more compute); the results are the same
         model.set_grad_checkpointing(True)
+    norm = cfg.get("input_norm", "dataset")
+    if norm not in INPUT_NORMS:
+        raise ValueError(f"model.backbone.input_norm must be one of {INPUT_NORMS}, not {norm!r}")
+    if norm == "image":  # a hook, not a wrapper: state dicts and timm's feature_info stay the backbone's own
+        model.register_forward_pre_hook(lambda module, args: (standardise_images(args[0]),) + args[1:])
     return model
+
+
+INPUT_NORMS = ("dataset", "image")
+STANDARDISE_EPS = 0.1  # in units of the dataset-normalised input (about 0.02 of the 0-1 range)
+
+
+def standardise_images(x: torch.Tensor) -> torch.Tensor:
+    """Each image's channels to zero mean and unit spread over its pixels, (B, C, H, W) -> same.
+
+    The input's instance normalisation: a city whose roofs or light are brighter as a whole, or a camera
+    with another colour response, gives the encoder the same input statistics as the training cities.
+    """
+    mean = x.mean(dim=(2, 3), keepdim=True)
+    std = x.std(dim=(2, 3), keepdim=True, unbiased=False)
+    return (x - mean) / (std + STANDARDISE_EPS)
 
 
 STRIDE_TO_INDEX = {4: 0, 8: 1, 16: 2, 32: 3}  # ConvNeXt stage outputs

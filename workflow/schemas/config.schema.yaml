@@ -201,6 +201,11 @@ properties:
             type: boolean
             default: false
             description: "timm's activation checkpointing (set_grad_checkpointing): less GPU memory, more compute"
+          input_norm:
+            type: string
+            enum: [dataset, image]
+            default: dataset
+            description: "dataset: the fixed ImageNet mean and std (the timm convention, the paper); image: besides, each input image standardised per channel over its own pixels"
       stage2:
         type: object
         additionalProperties: false
