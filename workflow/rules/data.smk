@@ -28,6 +28,8 @@ rule prepare_dataset:
         "logs/prepare_{dataset}.log",
     benchmark:
         "results/benchmarks/prepare_{dataset}.tsv"
+    # short, and every training of its dataset waits for it (the scheduler otherwise runs it late)
+    priority: 10
     conda:
         ENV
     threads: 2

@@ -9,6 +9,8 @@ rule synthesize_pretrain_world:
         "logs/pretrain_synthesize.log",
     benchmark:
         "results/benchmarks/pretrain_synthesize.tsv"
+    # the pretraining chain is the run's critical path: every C-BEV training waits for it
+    priority: 10
     conda:
         ENV
     params:
@@ -28,6 +30,7 @@ rule prepare_pretrain_world:
         "logs/pretrain_prepare.log",
     benchmark:
         "results/benchmarks/pretrain_prepare.tsv"
+    priority: 10
     conda:
         ENV
     threads: 2
@@ -54,6 +57,7 @@ rule pretrain:
         "logs/pretrain_{stage}.log",
     benchmark:
         "results/benchmarks/pretrain_{stage}.tsv"
+    priority: 10
     conda:
         ENV
     threads: 1
