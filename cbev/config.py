@@ -150,6 +150,18 @@ def config_hash(section: Any) -> str:
     return hashlib.sha256(blob.encode()).hexdigest()[:12]
 
 
+def per_dataset(value: Any, dataset: str, default: Any) -> Any:
+    """A `train.stageN` value: one for all datasets, or a map with one per dataset (`default` for a prepared
+    folder named after none of them)."""
+    return value.get(dataset, default) if isinstance(value, dict) else value
+
+
+def stage_epochs(stage_cfg: dict, dataset: str) -> int:
+    """`train.stageN.epochs` for `dataset` (a folder named after no dataset gets the largest count)."""
+    value = stage_cfg["epochs"]
+    return int(per_dataset(value, dataset, max(value.values()) if isinstance(value, dict) else value))
+
+
 def prior_temperature(config: dict, stage1_model: str | Path | None = None) -> float:
     """Temperature of the stage-1 log prior, by `eval.prior_temperature`: a number; null, the temperature
     stage 1 was trained at; "validation", the one fitted on the validation queries when stage 1 finished

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import pandas as pd
 
+from cbev.config import stage_epochs
+
 ORIENTATIONS = ("known", "unknown")
 MAIN_TRAIN = ("vigor-same", "vigor-cross", "cvusa-main", "cvact-val")
 DEFAULT = "default"
@@ -34,6 +36,28 @@ def training_jobs(config: dict) -> pd.DataFrame:
     for train in ("cvusa-main", "cvact-val"):
         rows += [(train, o, stage, "metric19") for o in ORIENTATIONS for stage in ("stage1", "stage2")]
     return pd.DataFrame(rows, columns=["train", "orientation", "stage", "variant"])
+
+
+def _waits_for(config: dict, job: tuple[str, str, str, str]) -> list[tuple[str, str, str, str]]:
+    """The trainings of the grid that start from `job` (train, orientation, stage, variant): stage 2 mines
+    with its stage-1 model, an unknown-orientation training starts from its known-orientation twin."""
+    train, orientation, stage, variant = job
+    rows = set(training_jobs(config).itertuples(index=False, name=None))
+    after = []
+    if orientation == "known" and config["train"]["init_unknown_from_known"]:
+        after.append((train, "unknown", stage, variant))
+    if stage == "stage1":
+        after += [r for r in rows if r[0] == train and r[1] == orientation and r[2] == "stage2"
+                  and (r[3] == "metric19") == (variant == "metric19")]
+    return [r for r in after if r in rows]
+
+
+def chain_epochs(config: dict, train: str, orientation: str, stage: str, variant: str) -> int:
+    """Epochs of the longest chain of trainings that this one heads (itself included). The workflow starts
+    the heads of the longest chains first, so that no long chain is left to run alone at the end."""
+    job = (train, orientation, stage, variant)
+    own = stage_epochs(config["train"][stage], split_setting(train)[0])
+    return own + max((chain_epochs(config, *nxt) for nxt in _waits_for(config, job)), default=0)
 
 
 def evaluation_jobs(config: dict) -> pd.DataFrame:

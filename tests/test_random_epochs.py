@@ -5,7 +5,7 @@ import json
 
 import pytest
 
-from cbev.config import load_config
+from cbev.config import load_config, stage_epochs
 from cbev.errors import ConfigError
 from cbev.train import trainer
 from cbev.train.sampler import HardNegativeBatchSampler
@@ -40,7 +40,7 @@ def test_epochs_can_differ_per_dataset(training_world, tmp_path):
     trainer.train("stage1", config, training_world.prepared, "same", "known", tmp_path / "run")
     log = (tmp_path / "run" / "log.csv").read_text().splitlines()
     assert [line.split(",")[0] for line in log[1:]] == ["1", "2"]
-    assert trainer.epochs({"epochs": {"vigor": 1, "cvusa": 3, "cvact": 2}}, "prepared") == 3  # named after none
-    assert trainer.epochs({"epochs": 4}, "cvusa") == 4
+    assert stage_epochs({"epochs": {"vigor": 1, "cvusa": 3, "cvact": 2}}, "prepared") == 3  # named after none
+    assert stage_epochs({"epochs": 4}, "cvusa") == 4
     with pytest.raises(ConfigError, match="epochs"):
         load_config(overrides={"train": {"stage1": {"epochs": {"kitti": 3}}}})  # no such dataset

@@ -237,3 +237,44 @@ def test_unseen_city_validation_refuses_a_pretraining_that_saw_those_cities():
     assert proc.returncode != 0
     assert "pretrain.benchmark: cross" in proc.stdout + proc.stderr
     assert _planned_jobs("unseen_cities")["evaluate_unseen_cities"] == 2  # known and unknown orientation
+
+
+def _planned_blocks(target: str) -> list[dict[str, str]]:
+    """The dry run's job blocks as {field: value} (rule, input, output, priority, ...)."""
+    out = _snakemake(["-n", "--forceall", "--nolock", target], REPO_ROOT).stdout
+    blocks = []
+    for chunk in re.split(r"\n(?=(?:local)?rule \w+:)", out):
+        head = re.match(r"(?:local)?rule (\w+):", chunk)
+        if head:
+            fields = dict(re.findall(r"^\s+(\w+): (.*)$", chunk, re.M))
+            blocks.append({"rule": head.group(1), **fields})
+    return blocks
+
+
+def test_trainings_heading_the_longest_chains_come_first():
+    """Each training's priority is the epoch count of the longest chain of trainings in the planned DAG that
+    starts with it; preparation and pretraining come before any training."""
+    from cbev.config import stage_epochs
+
+    config = load_config()
+    blocks = _planned_blocks("tables")
+    trains = {}
+    for b in blocks:
+        if b["rule"] == "train":
+            model = next(p for p in b["output"].split(", ") if p.endswith("model.pt"))
+            trains[model] = b
+    assert len(trains) > 20
+
+    def longest(model: str) -> int:
+        train, stage = re.search(r"models/([\w-]+)/\w+/(stage\d)/", model).groups()
+        own = stage_epochs(config["train"][stage], train.split("-")[0])
+        after = [m for m, other in trains.items() if model in other["input"].split(", ")]
+        return own + max((longest(m) for m in after), default=0)
+
+    for model, b in trains.items():
+        assert int(b.get("priority", 0)) == longest(model), model
+    top = max(trains, key=lambda m: int(trains[m]["priority"]))
+    assert "/cvusa-main/known/stage1/" in top  # 32 + 32 stage-1 epochs, then C-BEV's 10
+    ahead = [int(b.get("priority", 0)) for b in blocks
+             if b["rule"] in ("prepare_dataset", "synthesize_pretrain_world", "prepare_pretrain_world", "pretrain")]
+    assert len(ahead) == 6 and min(ahead) > max(int(b["priority"]) for b in trains.values())

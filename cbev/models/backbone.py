@@ -9,13 +9,18 @@ from cbev.errors import DataError
 from cbev.models.weights import weights_file
 
 
+INPUT_NORMS = ("dataset", "image")
+STANDARDISE_EPS = 0.1  # in units of the dataset-normalised input (about 0.02 of the 0-1 range)
+
+
 def create_backbone(cfg: dict, features_only: bool = False, out_indices: tuple[int, ...] | None = None) -> nn.Module:
     """timm.create_model from a config section {name, pretrained, depths?, dims?}.
 
     `depths` / `dims` override the architecture of timm's ConvNeXt (a small ConvNeXt without
     pretrained weights for CPU runs); `ls_init_value` its layer-scale init (timm's 1e-6 suits
     fine-tuning; a net trained from scratch in a few minutes learns faster with 1); `grad_checkpointing` timm's
-    activation checkpointing; `input_norm` "image" standardises each input image first (`standardise_images`).
+    activation checkpointing; `input_norm` "image" standardises each input image first (`standardise_images`);
+    `instance_norm_stages` the ConvNeXt stages whose outputs get half their channels instance-normalised.
     Weights are loaded only when `pretrained` is true: from `weights_dir` when set (see `weights_file`), else
     by timm's download.
     """
@@ -48,11 +53,29 @@ def create_backbone(cfg: dict, features_only: bool = False, out_indices: tuple[i
         raise ValueError(f"model.backbone.input_norm must be one of {INPUT_NORMS}, not {norm!r}")
     if norm == "image":  # a hook, not a wrapper: state dicts and timm's feature_info stay the backbone's own
         model.register_forward_pre_hook(lambda module, args: (standardise_images(args[0]),) + args[1:])
+    for index in cfg.get("instance_norm_stages", []):
+        stage = _stage(model, index)
+        if stage is not None:  # a features_only model ends at its last out index
+            stage.register_forward_hook(lambda module, args, out: half_instance_norm(out))
     return model
 
 
-INPUT_NORMS = ("dataset", "image")
-STANDARDISE_EPS = 0.1  # in units of the dataset-normalised input (about 0.02 of the 0-1 range)
+def _stage(model: nn.Module, index: int) -> nn.Module | None:
+    """ConvNeXt stage `index` of a timm model, whole (`stages[i]`) or features_only (`stages_i`)."""
+    if hasattr(model, f"stages_{index}"):
+        return getattr(model, f"stages_{index}")
+    stages = getattr(model, "stages", None)
+    return stages[index] if stages is not None and index < len(stages) else None
+
+
+def half_instance_norm(x: torch.Tensor) -> torch.Tensor:
+    """The first half of the channels instance-normalised, the rest kept, (B, C, H, W) -> same.
+
+    IBN-Net's idea for features that transfer to an unseen domain: instance normalisation in the early
+    stages removes each image's feature contrast and style, the other half keeps what the contrast says.
+    """
+    half = x.shape[1] // 2
+    return torch.cat([torch.nn.functional.instance_norm(x[:, :half]), x[:, half:]], dim=1)
 
 
 def standardise_images(x: torch.Tensor) -> torch.Tensor:

@@ -20,7 +20,7 @@ import torch
 from torch.utils.data import DataLoader
 from tqdm import tqdm
 
-from cbev.config import pose_temperature
+from cbev.config import per_dataset, pose_temperature, stage_epochs
 from cbev.data.dataset import PairDataset, PreparedData
 from cbev.device import resolve_device
 from cbev.errors import CbevError, ConfigError
@@ -68,21 +68,9 @@ def _stage_keys(stage: str) -> Iterator[None]:
         raise ConfigError(exc.message, key=f"train.{stage}.{exc.key}" if exc.key else None) from None
 
 
-def _per_dataset(value, dataset: str, default):
-    """A `train.stageN` value: one for all datasets, or a map with one per dataset (`default` for a prepared
-    folder named after none of them)."""
-    return value.get(dataset, default) if isinstance(value, dict) else value
-
-
 def rotate_augmentation(stage_cfg: dict, dataset: str) -> bool:
     """`train.stageN.rotate_augmentation` for `dataset` (a folder named after no dataset rotates, as the paper)."""
-    return bool(_per_dataset(stage_cfg.get("rotate_augmentation", True), dataset, True))
-
-
-def epochs(stage_cfg: dict, dataset: str) -> int:
-    """`train.stageN.epochs` for `dataset` (a folder named after no dataset gets the largest count)."""
-    value = stage_cfg["epochs"]
-    return int(_per_dataset(value, dataset, max(value.values()) if isinstance(value, dict) else value))
+    return bool(per_dataset(stage_cfg.get("rotate_augmentation", True), dataset, True))
 
 
 def _collate(items: list[dict]) -> dict:
@@ -145,7 +133,7 @@ def train(stage: str, config: dict, prepared: str | Path, benchmark: str, orient
     out_dir = Path(out_dir)
     data = PreparedData.open(prepared)
     dataset_name = Path(prepared).name
-    n_epochs = epochs(tcfg, dataset_name)
+    n_epochs = stage_epochs(tcfg, dataset_name)
     rows = data.split_rows(benchmark, "train")
     aerial_array = aerial_array or ("aerial_stage1" if stage == "stage1" else "aerial_stage2")
     train_set = PairDataset(data, rows, aerial_array, orientation, augment=True,

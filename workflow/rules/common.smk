@@ -17,6 +17,7 @@ from cbev.experiments import (
     EVALUATED_TABLES,
     ORIENTATIONS,
     aerial_arrays,
+    chain_epochs,
     evaluation_jobs,
     pose_only,
     split_setting,
@@ -77,6 +78,15 @@ def model_path(train, orientation, stage, variant, seed=None):
         variant = "default"
     seed = SEEDS[0] if seed is None else seed
     return f"results/models/{train}/{orientation}/{stage}/{variant}/seed{seed}/model.pt"
+
+
+# Scheduling: preparation and pretraining first (every training waits for them), then the trainings that
+# head the longest chains of trainings (a longest-path-first list schedule).
+AHEAD_OF_TRAINING = 1000
+
+
+def train_priority(wildcards):
+    return chain_epochs(config, wildcards.train, wildcards.orientation, wildcards.stage, wildcards.variant)
 
 
 def mining_model(wildcards):

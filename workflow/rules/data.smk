@@ -28,8 +28,8 @@ rule prepare_dataset:
         "logs/prepare_{dataset}.log",
     benchmark:
         "results/benchmarks/prepare_{dataset}.tsv"
-    # short, and every training of its dataset waits for it (the scheduler otherwise runs it late)
-    priority: 10
+    # short, and every training of its dataset waits for it
+    priority: AHEAD_OF_TRAINING
     conda:
         ENV
     threads: 2

@@ -9,8 +9,8 @@ rule synthesize_pretrain_world:
         "logs/pretrain_synthesize.log",
     benchmark:
         "results/benchmarks/pretrain_synthesize.tsv"
-    # the pretraining chain is the run's critical path: every C-BEV training waits for it
-    priority: 10
+    # the pretraining chain is on the run's critical path: every C-BEV training waits for it
+    priority: AHEAD_OF_TRAINING
     conda:
         ENV
     params:
@@ -30,7 +30,7 @@ rule prepare_pretrain_world:
         "logs/pretrain_prepare.log",
     benchmark:
         "results/benchmarks/pretrain_prepare.tsv"
-    priority: 10
+    priority: AHEAD_OF_TRAINING
     conda:
         ENV
     threads: 2
@@ -57,7 +57,7 @@ rule pretrain:
         "logs/pretrain_{stage}.log",
     benchmark:
         "results/benchmarks/pretrain_{stage}.tsv"
-    priority: 10
+    priority: AHEAD_OF_TRAINING
     conda:
         ENV
     threads: 1

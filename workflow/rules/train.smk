@@ -15,6 +15,7 @@ rule train:
         "logs/train/{train}_{orientation}_{stage}_{variant}_seed{seed}.log",
     benchmark:
         "results/benchmarks/train_{train}_{orientation}_{stage}_{variant}_seed{seed}.tsv"
+    priority: train_priority
     conda:
         ENV
     threads: 1

@@ -206,6 +206,12 @@ properties:
             enum: [dataset, image]
             default: dataset
             description: "dataset: the fixed ImageNet mean and std (the timm convention, the paper); image: besides, each input image standardised per channel over its own pixels"
+          instance_norm_stages:
+            type: array
+            items: {type: integer, minimum: 0, maximum: 3}
+            uniqueItems: true
+            default: []
+            description: "ConvNeXt stages whose outputs get the first half of their channels instance-normalised (IBN-Net); [] for none (the paper)"
       stage2:
         type: object
         additionalProperties: false
