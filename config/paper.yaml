@@ -17,7 +17,8 @@ prepare:
 model:
   # grad_checkpointing: true fits batch 128 of ConvNeXt-B at 384 px on smaller GPUs (same results, ~1/3 slower)
   backbone: {name: convnext_base.fb_in22k_ft_in1k_384, pretrained: true, depths: null, dims: null,
-             ls_init_value: null, grad_checkpointing: false, weights_dir: weights, input_norm: dataset}
+             ls_init_value: null, grad_checkpointing: false, weights_dir: weights, input_norm: dataset,
+             instance_norm_stages: []}
   # weights_dir: `snakemake weights` (a local rule, on the submit host) downloads them once;
   # training jobs load weights/<name>.pth and never touch the network.
   stage2:
