@@ -48,6 +48,13 @@ def synthetic_folder(name):
     return []
 
 
+def prepare_threads(wildcards):
+    """A synthetic dataset prepares in seconds on one thread. More would make it wait until that many
+    cores are free at once, while the trainings of the datasets already prepared take them one by one
+    (an earlier run prepared CVUSA 12 minutes late). A real dataset takes every core."""
+    return 1 if synthetic_folder(wildcards.dataset) else max(1, workflow.cores or 1)
+
+
 def synthetic_source(wildcards):
     return synthetic_folder(wildcards.dataset)
 

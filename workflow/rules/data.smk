@@ -32,7 +32,7 @@ rule prepare_dataset:
     priority: AHEAD_OF_TRAINING
     conda:
         ENV
-    threads: 2
+    threads: prepare_threads
     resources:
         mem_mb=8000,
         runtime=240,

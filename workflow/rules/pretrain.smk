@@ -33,7 +33,7 @@ rule prepare_pretrain_world:
     priority: AHEAD_OF_TRAINING
     conda:
         ENV
-    threads: 2
+    threads: 1  # seconds of work: see prepare_threads
     resources:
         mem_mb=8000,
         runtime=240,
