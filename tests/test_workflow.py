@@ -253,7 +253,7 @@ def _planned_blocks(target: str) -> list[dict[str, str]]:
 
 def test_trainings_heading_the_longest_chains_come_first():
     """Each training's priority is the epoch count of the longest chain of trainings in the planned DAG that
-    starts with it; preparation and pretraining come before any training."""
+    starts with it; world generation, preparation and pretraining come before any training."""
     from cbev.config import stage_epochs
 
     config = load_config()
@@ -276,5 +276,6 @@ def test_trainings_heading_the_longest_chains_come_first():
     top = max(trains, key=lambda m: int(trains[m]["priority"]))
     assert "/cvusa-main/known/stage1/" in top  # 32 + 32 stage-1 epochs, then C-BEV's 10
     ahead = [int(b.get("priority", 0)) for b in blocks
-             if b["rule"] in ("prepare_dataset", "synthesize_pretrain_world", "prepare_pretrain_world", "pretrain")]
-    assert len(ahead) == 6 and min(ahead) > max(int(b["priority"]) for b in trains.values())
+             if b["rule"] in ("synthesize", "prepare_dataset", "synthesize_pretrain_world", "prepare_pretrain_world",
+                              "pretrain")]
+    assert len(ahead) == 9 and min(ahead) > max(int(b["priority"]) for b in trains.values())

@@ -87,8 +87,8 @@ def model_path(train, orientation, stage, variant, seed=None):
     return f"results/models/{train}/{orientation}/{stage}/{variant}/seed{seed}/model.pt"
 
 
-# Scheduling: preparation and pretraining first (every training waits for them), then the trainings that
-# head the longest chains of trainings (a longest-path-first list schedule).
+# Scheduling: world generation, preparation and pretraining first (every training waits for them), then
+# the trainings that head the longest chains of trainings (a longest-path-first list schedule).
 AHEAD_OF_TRAINING = 1000
 
 

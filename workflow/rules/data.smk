@@ -8,6 +8,8 @@ rule synthesize:
         "logs/synthesize_{dataset}.log",
     benchmark:
         "results/benchmarks/synthesize_{dataset}.tsv"
+    # every training of its dataset waits for it (priorities do not pass to a job's inputs)
+    priority: AHEAD_OF_TRAINING
     conda:
         ENV
     params:
