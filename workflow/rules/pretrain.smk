@@ -9,8 +9,8 @@ rule synthesize_pretrain_world:
         "logs/pretrain_synthesize.log",
     benchmark:
         "results/benchmarks/pretrain_synthesize.tsv"
-    # the pretraining chain is on the run's critical path: every C-BEV training waits for it
-    priority: AHEAD_OF_TRAINING
+    # the head of the run's longest chain (world, pretraining, every C-BEV training): first of all
+    priority: AHEAD_OF_TRAINING + 1
     conda:
         ENV
     params:
