@@ -144,8 +144,11 @@ compare:
   # Tolerances of `snakemake compare` (cbev/report/compare.py): |ours - reference| within them is PASS.
   # Against the paper's numbers (flavour paper, real data), per kind of metric:
   paper: {recall: 1.0, position_m: 0.3, orientation_deg: 0.5, side_m: 0.5}   # points, m, deg, m
-  # Against tests/expected/<flavour>.csv, absolute, every metric (runs are deterministic on CPU):
-  expected: 1.0e-6
+  # Against tests/expected/<flavour>.csv, absolute, every metric. A run is deterministic on one CPU, but
+  # CPUs differ in the last bits of float arithmetic (AVX-512 against AVX2 kernels): the smoke run on an
+  # AMD EPYC moved four pose errors of the numbers measured on an Intel Xeon by 1-3e-4 (the files keep four
+  # decimals). 1e-3 is a thousandth of a point, metre or degree, far below what any change moves.
+  expected: 1.0e-3
 
 claims:
   # Thresholds of `snakemake claims` (cbev/report/claims.py), the choices in the paper's claims:

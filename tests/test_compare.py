@@ -17,7 +17,7 @@ from cbev.report.published import load_published
 from cbev.results import RESULT_COLUMNS
 
 REPO = Path(__file__).resolve().parents[1]
-TOL = 1e-6                                        # compare.expected of config/config.yaml
+TOL = 1e-3                                        # compare.expected of config/config.yaml
 PAPER_TOL = {"recall": 1.0, "position_m": 0.3, "orientation_deg": 0.5, "side_m": 0.5}
 PROTOCOL = {"r1p_convention": "sample4geo", "labels": "corrected", "seed": 0,
             "config_hash": "0123456789ab", "data_source": "synthetic", "flavour": "smoke", "device": "cpu (2 threads)"}
@@ -145,11 +145,11 @@ def test_paper_rows_equal_to_published_pass_and_a_drop_fails(tmp_path):
 # --- statuses, through the library ----------------------------------------------------------
 
 @pytest.mark.parametrize("metric, delta, status", [
-    ("r1", -1e-3, "FAIL"), ("r1", 1e-3, "IMPROVED"),
-    ("median_m", 1e-3, "FAIL"), ("median_m", -1e-3, "IMPROVED"),
-    ("mean_deg", 1e-3, "FAIL"), ("mean_deg", -1e-3, "IMPROVED"),
-    ("min_side_train_m", 1e-3, "FAIL"), ("min_side_train_m", -1e-3, "FAIL"),   # no better side length
-    ("r1", -5e-7, "PASS"), ("median_m", 9e-7, "PASS"),                          # within 1e-6
+    ("r1", -1e-2, "FAIL"), ("r1", 1e-2, "IMPROVED"),
+    ("median_m", 1e-2, "FAIL"), ("median_m", -1e-2, "IMPROVED"),
+    ("mean_deg", 1e-2, "FAIL"), ("mean_deg", -1e-2, "IMPROVED"),
+    ("min_side_train_m", 1e-2, "FAIL"), ("min_side_train_m", -1e-2, "FAIL"),   # no better side length
+    ("r1", -5e-4, "PASS"), ("median_m", 9e-4, "PASS"),                          # within 1e-3
 ])
 def test_direction_and_tolerance(metric, delta, status):
     result = compare_expected(shifted(metric, delta), frame(), TOL)
