@@ -9,7 +9,8 @@ Two references, picked by the header of the reference file:
   is a FAIL ("measured on synthetic data"), never a pass.
 - expected numbers (`tests/expected/<flavour>.csv`, result columns): every result row, matched on
   KEY and PROTOCOL, with the tight absolute tolerance `compare.expected` (runs are deterministic on
-  one CPU; CPUs differ in the last bits of float arithmetic). A row whose KEY matches but whose PROTOCOL differs is a FAIL naming the difference.
+  one CPU; CPUs differ in the last bits of float arithmetic). A row whose KEY matches but whose
+  PROTOCOL differs is a FAIL naming the difference.
 
 Status per cell, diff = ours - reference: PASS (|diff| within tolerance), FAIL (worse beyond it:
 lower recall, higher error; for metrics without a better direction, the Table 5 side lengths, any
