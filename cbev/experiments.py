@@ -38,11 +38,10 @@ def training_jobs(config: dict) -> pd.DataFrame:
     return pd.DataFrame(rows, columns=["train", "orientation", "stage", "variant"])
 
 
-def _waits_for(config: dict, job: tuple[str, str, str, str]) -> list[tuple[str, str, str, str]]:
-    """The trainings of the grid that start from `job` (train, orientation, stage, variant): stage 2 mines
+def _waits_for(config: dict, job: tuple[str, str, str, str], rows: set) -> list[tuple[str, str, str, str]]:
+    """The trainings among `rows` that start from `job` (train, orientation, stage, variant): stage 2 mines
     with its stage-1 model, an unknown-orientation training starts from its known-orientation twin."""
     train, orientation, stage, variant = job
-    rows = set(training_jobs(config).itertuples(index=False, name=None))
     after = []
     if orientation == "known" and config["train"]["init_unknown_from_known"]:
         after.append((train, "unknown", stage, variant))
@@ -55,9 +54,13 @@ def _waits_for(config: dict, job: tuple[str, str, str, str]) -> list[tuple[str, 
 def chain_epochs(config: dict, train: str, orientation: str, stage: str, variant: str) -> int:
     """Epochs of the longest chain of trainings that this one heads (itself included). The workflow starts
     the heads of the longest chains first, so that no long chain is left to run alone at the end."""
-    job = (train, orientation, stage, variant)
-    own = stage_epochs(config["train"][stage], split_setting(train)[0])
-    return own + max((chain_epochs(config, *nxt) for nxt in _waits_for(config, job)), default=0)
+    rows = set(training_jobs(config).itertuples(index=False, name=None))
+
+    def longest(job: tuple[str, str, str, str]) -> int:
+        own = stage_epochs(config["train"][job[2]], split_setting(job[0])[0])
+        return own + max((longest(nxt) for nxt in _waits_for(config, job, rows)), default=0)
+
+    return longest((train, orientation, stage, variant))
 
 
 def evaluation_jobs(config: dict) -> pd.DataFrame:
