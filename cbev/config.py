@@ -156,9 +156,13 @@ def per_dataset(value: Any, dataset: str, default: Any) -> Any:
     return value.get(dataset, default) if isinstance(value, dict) else value
 
 
-def stage_epochs(stage_cfg: dict, dataset: str) -> int:
-    """`train.stageN.epochs` for `dataset` (a folder named after no dataset gets the largest count)."""
+def stage_epochs(stage_cfg: dict, dataset: str, from_known: bool = False) -> int:
+    """`train.stageN.epochs` for `dataset` (a folder named after no dataset gets the largest count);
+    `unknown_epochs` instead, where set, for an unknown-orientation training that starts from its
+    known-orientation twin (`from_known`)."""
     value = stage_cfg["epochs"]
+    if from_known and stage_cfg.get("unknown_epochs") is not None:
+        value = stage_cfg["unknown_epochs"]
     return int(per_dataset(value, dataset, max(value.values()) if isinstance(value, dict) else value))
 
 

@@ -57,7 +57,8 @@ def chain_epochs(config: dict, train: str, orientation: str, stage: str, variant
     rows = set(training_jobs(config).itertuples(index=False, name=None))
 
     def longest(job: tuple[str, str, str, str]) -> int:
-        own = stage_epochs(config["train"][job[2]], split_setting(job[0])[0])
+        from_known = job[1] == "unknown" and bool(config["train"]["init_unknown_from_known"])
+        own = stage_epochs(config["train"][job[2]], split_setting(job[0])[0], from_known)
         return own + max((longest(nxt) for nxt in _waits_for(config, job, rows)), default=0)
 
     return longest((train, orientation, stage, variant))

@@ -112,7 +112,12 @@ train:
   # flips them): with the augmentation it does not even fit its training pairs (median rank of a training
   # query's positive among its city's 256 aerials 90 after 10 epochs, 2 without after 12; validation the same,
   # R@100 among 1,024 39.6 and 37.3 %). On CVACT-Val the augmentation helps: 19.3 % against 15.2 % (10 epochs).
-  stage1: {epochs: {vigor: 16, cvusa: 32, cvact: 16}, random_epochs: 3, batch_size: 32, lr: 1.0e-3, weight_decay: 0.01, warmup_epochs: 1,
+  # unknown_epochs: an unknown-orientation stage 1 starts from its known twin (init_unknown_from_known). Its validation
+  # R@1 is flat on VIGOR and CVUSA, so 8 epochs: VIGOR same-area 0.0-1.3 % over 16 epochs (0.65 % at 8 and at 16;
+  # 308 queries), CVUSA 0.4-2.4 % over 32 (0.8 % at 8, 1.6 % at 32; 254 queries); CVACT-Val still rises after 8
+  # (1.2 % at 5, 3.3 % at 8, 4.1 % at 12, 3.7 % at 16; 243 queries), so 16.
+  stage1: {epochs: {vigor: 16, cvusa: 32, cvact: 16}, unknown_epochs: {vigor: 8, cvusa: 8, cvact: 16},
+           random_epochs: 3, batch_size: 32, lr: 1.0e-3, weight_decay: 0.01, warmup_epochs: 1,
            mining_every: 2, label_smoothing: 0.1, temperature: 0.2, min_distance_m: 0.0,
            checkpoint_every: 20, rotate_augmentation: {vigor: false, cvusa: true, cvact: true}}
   # Stage 2's temperature is model.stage2.temperature (it scales the pose logits inside the score).

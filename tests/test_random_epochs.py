@@ -44,3 +44,22 @@ def test_epochs_can_differ_per_dataset(training_world, tmp_path):
     assert stage_epochs({"epochs": 4}, "cvusa") == 4
     with pytest.raises(ConfigError, match="epochs"):
         load_config(overrides={"train": {"stage1": {"epochs": {"kitti": 3}}}})  # no such dataset
+
+
+def test_unknown_orientation_from_its_known_twin_runs_unknown_epochs(training_world, tmp_path):
+    """`unknown_epochs` counts the epochs of an unknown-orientation training that starts from a known model;
+    one that starts from nothing keeps `epochs`."""
+    overlay = json.loads(json.dumps(training_world.overlay))
+    overlay["train"]["stage1"] = {**overlay["train"]["stage1"], "epochs": 2, "unknown_epochs": {"vigor": 3, "cvusa": 1,
+                                                                                                  "cvact": 1}}
+    config = load_config([SMOKE_CONFIG], overrides=overlay)
+
+    def epochs(run) -> list[str]:
+        return [line.split(",")[0] for line in (run / "log.csv").read_text().splitlines()[1:]]
+
+    known = trainer.train("stage1", config, training_world.prepared, "same", "known", tmp_path / "known")
+    trainer.train("stage1", config, training_world.prepared, "same", "unknown", tmp_path / "fine",
+                  init_model=known)
+    trainer.train("stage1", config, training_world.prepared, "same", "unknown", tmp_path / "fresh")
+    assert (epochs(tmp_path / "known"), epochs(tmp_path / "fine"), epochs(tmp_path / "fresh")) == (
+        ["1", "2"], ["1", "2", "3"], ["1", "2"])

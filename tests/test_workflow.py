@@ -266,8 +266,9 @@ def test_trainings_heading_the_longest_chains_come_first():
     assert len(trains) > 20
 
     def longest(model: str) -> int:
-        train, stage = re.search(r"models/([\w-]+)/\w+/(stage\d)/", model).groups()
-        own = stage_epochs(config["train"][stage], train.split("-")[0])
+        train, orientation, stage = re.search(r"models/([\w-]+)/(\w+)/(stage\d)/", model).groups()
+        from_known = orientation == "unknown" and config["train"]["init_unknown_from_known"]
+        own = stage_epochs(config["train"][stage], train.split("-")[0], from_known)
         after = [m for m, other in trains.items() if model in other["input"].split(", ")]
         return own + max((longest(m) for m in after), default=0)
 

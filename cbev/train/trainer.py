@@ -133,7 +133,7 @@ def train(stage: str, config: dict, prepared: str | Path, benchmark: str, orient
     out_dir = Path(out_dir)
     data = PreparedData.open(prepared)
     dataset_name = Path(prepared).name
-    n_epochs = stage_epochs(tcfg, dataset_name)
+    n_epochs = stage_epochs(tcfg, dataset_name, from_known=orientation == "unknown" and init_model is not None)
     rows = data.split_rows(benchmark, "train")
     aerial_array = aerial_array or ("aerial_stage1" if stage == "stage1" else "aerial_stage2")
     train_set = PairDataset(data, rows, aerial_array, orientation, augment=True,

@@ -49,6 +49,13 @@ $defs:
         oneOf:
           - {$ref: "#/$defs/posint"}
           - {$ref: "#/$defs/per_dataset_int"}
+      unknown_epochs:
+        default: null
+        description: "epochs of an unknown-orientation training that starts from its known-orientation twin (train.init_unknown_from_known): one count, or one per dataset; null: epochs"
+        oneOf:
+          - {type: "null"}
+          - {$ref: "#/$defs/posint"}
+          - {$ref: "#/$defs/per_dataset_int"}
       batch_size: {type: integer, minimum: 2, description: "pairs per batch (the global batch under torchrun)"}
       lr: {type: number, exclusiveMinimum: 0, description: "AdamW's peak learning rate (cosine decay after the warm-up)"}
       weight_decay: {type: number, minimum: 0, description: "AdamW's weight decay"}
