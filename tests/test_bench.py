@@ -199,8 +199,8 @@ def test_quick_run_writes_results(quick_run):
     # The fused kernel runs where evaluation would use it (VIGOR sizes with n_theta = 32 on the CPU, where it
     # can be built); n_theta = 1 keeps the PyTorch path.
     notes = frame.set_index("name").notes
-    built = native_matching.compiler() is not None
-    assert ("fused native kernel" in notes["vigor n_theta=32 fft"]) == built
+    used = native_matching.compiler() is not None and native_matching.enabled()  # AVX-512 (or CBEV_NATIVE=1)
+    assert ("fused native kernel" in notes["vigor n_theta=32 fft"]) == used
     assert "PyTorch path" in notes["vigor n_theta=1 fft"]
     machine = pd.read_csv(tmp / "bench" / "machine.csv", keep_default_na=False).set_index("key").value
     assert machine["device"] == "cpu" and machine["setting_quick"] == "True"

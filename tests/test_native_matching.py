@@ -96,8 +96,9 @@ def test_default_dtype_does_not_reach_the_kernel():
 
 @needs_compiler
 @pytest.mark.filterwarnings("ignore:`torch.jit.script` is deprecated:FutureWarning")  # inside torch's dual_level
-def test_forward_mode_gradients_keep_the_pytorch_path():
+def test_forward_mode_gradients_keep_the_pytorch_path(monkeypatch):
     from torch.autograd import forward_ad
+    monkeypatch.setattr(native_matching, "wide_vectors", lambda: True)  # a CPU with AVX-512
     f_aerial, f_bev, mask = _maps(7, 1, 2, 2, 16, 5)
     g = matching.match_geometry(16, 5, 6)
     with torch.no_grad(), forward_ad.dual_level():
@@ -113,7 +114,8 @@ def test_forward_mode_gradients_keep_the_pytorch_path():
 
 
 @needs_compiler
-def test_auto_uses_the_kernel_only_without_gradients():
+def test_auto_uses_the_kernel_only_without_gradients(monkeypatch):
+    monkeypatch.setattr(native_matching, "wide_vectors", lambda: True)  # a CPU with AVX-512
     f_aerial, f_bev, mask = _maps(2, 2, 2, 3, 16, 5)
     with torch.no_grad():
         assert template_spectrum(f_bev, mask, 8, 16, 6).native is not None
@@ -199,6 +201,7 @@ def test_cxx_may_hold_a_command(monkeypatch):
 
 
 def test_cxx_with_an_unbalanced_quote_falls_back(fresh_build, monkeypatch):
+    monkeypatch.setattr(native_matching, "wide_vectors", lambda: True)  # where "auto" would build it
     monkeypatch.setenv("CXX", "g++ '-O2")
     assert native_matching.compiler() is None
     with pytest.warns(RuntimeWarning, match="PyTorch path"):
@@ -227,6 +230,7 @@ def test_a_cache_that_others_can_write_is_refused(fresh_build):
 
 
 def test_a_failing_compiler_falls_back_with_one_warning(fresh_build, monkeypatch):
+    monkeypatch.setattr(native_matching, "wide_vectors", lambda: True)  # where "auto" would build it
     _, f_bev, mask = _maps(5, 1, 1, 2, 12, 5)
     monkeypatch.setenv("CXX", "false")  # a compiler that always fails
     with pytest.warns(RuntimeWarning, match="PyTorch path") as record:
@@ -256,3 +260,13 @@ def test_native_constants_follow_the_inverse_matrices():
     torch.testing.assert_close(torch.complex(rows[0], rows[1]), e)
     torch.testing.assert_close(torch.complex(cols[0, :, :28], -cols[1, :, :28]), g)
     assert cols[:, :, 28:].abs().max() == 0
+
+
+@needs_compiler
+def test_auto_keeps_the_pytorch_path_without_avx512_unless_forced(monkeypatch):
+    _, f_bev, mask = _maps(4, 1, 1, 2, 12, 5)
+    monkeypatch.setattr(native_matching, "wide_vectors", lambda: False)
+    with torch.no_grad():
+        assert template_spectrum(f_bev, mask, 8, 12, 4).native is None
+        monkeypatch.setenv("CBEV_NATIVE", "1")
+        assert template_spectrum(f_bev, mask, 8, 12, 4).native is not None

@@ -6,8 +6,9 @@ as "ccache g++", else g++, c++ or clang++) for this machine's CPU and cached in 
 the source, the compiler command and version, the flags and the CPU's features; a cached library that
 does not load (say, built against another libc on a shared home) is rebuilt once. Compilation takes a
 few seconds. Where no compiler works, matching with kernel "auto" falls back to the PyTorch path with
-one warning. `CBEV_NATIVE=0` keeps kernel "auto" on the PyTorch path; `CBEV_NATIVE=1` makes a kernel
-that cannot be built an error. An explicit kernel="native" always uses the kernel (or raises).
+one warning. Kernel "auto" uses it only on CPUs with AVX-512 (`wide_vectors`). `CBEV_NATIVE=0` keeps
+kernel "auto" on the PyTorch path; `CBEV_NATIVE=1` uses the kernel on any CPU and makes a kernel that
+cannot be built an error. An explicit kernel="native" always uses the kernel (or raises).
 
 It scores (query, aerial) pairs with float32 spectra on the CPU and has no backward: `cbev.models.matching`
 uses it only where no gradient is recorded, and is the reference the tests hold it to.
@@ -174,11 +175,19 @@ def library() -> ctypes.CDLL:
     return lib
 
 
+def wide_vectors() -> bool:
+    """Whether this CPU has AVX-512, whose 32 registers of 16 floats hold the kernel's vectors. With AVX2 each
+    vector takes two of 16 registers and the kernel spills: on an AMD EPYC (family 25, model 1) it ran 4-5 x
+    slower than the PyTorch path (2.06 against 0.42 ms per candidate at VIGOR sizes, n_theta 32), where
+    AVX-512 hosts run it 13-25 x faster than conv2d (measured, README)."""
+    return " avx512f " in f" {_cpu_key()} "
+
+
 def enabled() -> bool:
-    """Whether matching may use the kernel: CBEV_NATIVE is not 0 and the kernel builds (one warning if not;
-    an error under CBEV_NATIVE=1)."""
+    """Whether matching with kernel "auto" may use the kernel: CBEV_NATIVE is 1, or it is auto and the CPU has
+    AVX-512 (`wide_vectors`); and the kernel builds (one warning if not; an error under CBEV_NATIVE=1)."""
     setting = _setting()
-    if setting == "0":
+    if setting == "0" or (setting == "auto" and not wide_vectors()):
         return False
     lib = _load()
     if isinstance(lib, NativeUnavailable):
