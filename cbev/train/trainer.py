@@ -168,12 +168,11 @@ def train(stage: str, config: dict, prepared: str | Path, benchmark: str, orient
     scorer = PairScorer(stage, model, tcfg.get("temperature", 0.0))  # stage 2: the model's own
     pos_rows = queries["pos"].to_numpy()
 
-    def mine_with(embedder: torch.nn.Module) -> None:
+    def mine_with(embedder: torch.nn.Module, embedder_aerial: str) -> None:
         q_emb = embed(embedder, data.arrays["pano"], rows, device, desc="embed queries")
         aerial_ids = np.unique(pos_rows)
         a_emb = torch.zeros(int(aerial_ids.max()) + 1, q_emb.shape[1])
-        a_emb[aerial_ids] = embed(embedder, data.arrays[aerial_array if stage == "stage1" else "aerial_stage1"],
-                                  aerial_ids, device, desc="embed aerials")
+        a_emb[aerial_ids] = embed(embedder, data.arrays[embedder_aerial], aerial_ids, device, desc="embed aerials")
         sampler.set_neighbours(sampler.embedding_table(q_emb, a_emb))
 
     start_epoch, start_batch, history = 0, 0, []
@@ -204,8 +203,10 @@ def train(stage: str, config: dict, prepared: str | Path, benchmark: str, orient
 
         # its weights come from the file: no pretrained download for a model about to be overwritten
         miner = RetrievalModel({**config["model"]["backbone"], "pretrained": False}).to(device)
-        miner.load_state_dict(torch.load(mining_model, map_location=device, weights_only=True)["model"])
-        mine_with(miner)
+        payload = torch.load(mining_model, map_location=device, weights_only=True)
+        miner.load_state_dict(payload["model"])
+        # the stage-1 model sees the aerials it was trained on (Table 6's baseline*: the metric-size ones)
+        mine_with(miner, payload.get("aerial", "aerial_stage1"))
         del miner
     mined = (sampler.neighbours, sampler.neighbour_source)  # restored after the random epochs
     if last is not None:
@@ -239,7 +240,7 @@ def train(stage: str, config: dict, prepared: str | Path, benchmark: str, orient
         train_set.set_epoch(epoch)
         if (stage == "stage1" and start_batch == 0 and epoch >= max(every, random_epochs)
                 and (epoch % every == 0 or epoch == random_epochs)):
-            mine_with(net)  # embeddings of the current model, recomputed every e epochs
+            mine_with(net, aerial_array)  # embeddings of the current model, recomputed every e epochs
         with _stage_keys(stage):
             batches = sampler.batches(epoch)
         local = [b[world.rank * len(b) // world.size:(world.rank + 1) * len(b) // world.size] for b in batches]
@@ -309,7 +310,7 @@ def train(stage: str, config: dict, prepared: str | Path, benchmark: str, orient
                 print(f"stage1: prior temperature {calibrated:.4g} fitted on {len(calib.rows)} validation queries")
         torch_save({"model": net.state_dict(), "stage": stage, "model_config": config["model"],
                     "dataset": dataset_name, "benchmark": benchmark, "orientation": orientation,
-                    "prior_temperature": calibrated}, final)
+                    "aerial": aerial_array, "prior_temperature": calibrated}, final)
         # A finished job's checkpoint is retired: a rerun (a changed input, -R, --forcerun) trains anew.
         (ckpt_dir / "last.pt").unlink(missing_ok=True)
         if ckpt_dir.is_dir() and not any(ckpt_dir.iterdir()):
