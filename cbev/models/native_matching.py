@@ -84,6 +84,7 @@ def _version(cmd: list[str]) -> str:
     return out.splitlines()[0] if out else "?"
 
 
+@functools.lru_cache(maxsize=1)  # read once: `enabled` asks for every matching call
 def _cpu_key() -> str:
     """What -march=native depends on: the architecture and the CPU's feature flags."""
     flags = ""
