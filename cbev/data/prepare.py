@@ -56,12 +56,16 @@ def _local_metres(lat: np.ndarray, lon: np.ndarray, lat0: float, lon0: float) ->
 
 
 def assign_validation(queries: pd.DataFrame, benchmarks: tuple[str, ...], fraction: float,
-                      block_m: float, seed: int) -> pd.DataFrame:
-    """Move whole spatial blocks of training queries to 'val', so validation places are unseen.
+                      block_m: float, seed: int, by: dict[str, str] | None = None) -> pd.DataFrame:
+    """Move training queries to 'val': whole spatial blocks, so validation places are unseen, or (`by`
+    names the benchmark "panorama") a seeded sample of single queries.
 
     Blocks are squares of `block_m` metres per city; a seeded permutation of the blocks is taken in
-    order until `fraction` of the benchmark's training queries are covered.
+    order until `fraction` of the benchmark's training queries are covered. By panorama, round(`fraction`
+    x the training queries) are drawn: their aerials stay positives of other training queries, as a
+    same-area test panorama's are.
     """
+    by = by or {}
     queries = queries.copy()
     cities = queries["city"].fillna("").astype(str)
     block = pd.Series("", index=queries.index, dtype=object)
@@ -74,6 +78,11 @@ def assign_validation(queries: pd.DataFrame, benchmarks: tuple[str, ...], fracti
         col = f"split_{b}"
         train = queries[col] == "train"
         if fraction <= 0 or not train.any():
+            continue
+        if by.get(b, "block") == "panorama":
+            rows = np.flatnonzero(train.to_numpy())
+            pick = np.random.default_rng(seed).choice(rows, size=int(round(fraction * len(rows))), replace=False)
+            queries.loc[queries.index[np.sort(pick)], col] = "val"
             continue
         blocks = np.array(sorted(set(block[train])))
         order = np.random.default_rng(seed).permutation(len(blocks))
@@ -182,7 +191,7 @@ def prepare_dataset(name: str, config: dict, out_dir: str | Path, threads: int =
         print(f"{name}: skipped {index.skipped} ids whose image files are missing")
     sizes = config["prepare"]["sizes"][name]
     queries = assign_validation(index.queries, index.benchmarks, config["prepare"]["val_fraction"],
-                                config["prepare"]["val_block_m"], config["seed"])
+                                config["prepare"]["val_block_m"], config["seed"], config["prepare"].get("val_by"))
     references = index.references.copy()
     for b in index.benchmarks:
         for part in ("train", "test"):

@@ -166,6 +166,16 @@ properties:
     properties:
       val_fraction: {type: number, minimum: 0, exclusiveMaximum: 1, description: "share of the training locations held out for validation; 0: none"}
       val_block_m: {type: number, exclusiveMinimum: 0, description: "side of the spatial blocks that go to validation whole (metres)"}
+      val_by:
+        type: object
+        additionalProperties: false
+        description: "per benchmark, how its validation queries are drawn: block (whole spatial blocks, unseen places; the default) or panorama (single training queries, whose aerials other training queries keep, as VIGOR same-area's test panoramas do)"
+        properties:
+          same: {enum: [block, panorama]}
+          cross: {enum: [block, panorama]}
+          main: {enum: [block, panorama]}
+          val: {enum: [block, panorama]}
+          test: {enum: [block, panorama]}
       cross_dataset_m_per_px: {type: number, exclusiveMinimum: 0, description: "the common metric pixel size of Table 6's baseline* / C-BEV* (metres per pixel)"}
       sizes:
         type: object
