@@ -106,6 +106,9 @@ def check_consistency(config: dict, source: str = "config") -> None:
             if unknown:
                 raise ConfigError(f"not a train.{stage} key: {sorted(unknown)[0]}", path=source,
                                   key=f"pretrain.{stage}")
+    if config["model"].get("stage1_dims") is not None and config["model"]["backbone"]["pretrained"]:
+        raise ConfigError("pretrained weights come with their own widths: model.stage1_dims needs "
+                          "model.backbone.pretrained false", path=source, key="model.stage1_dims")
     s2 = config["model"]["stage2"]
     if str(s2["stride"]) not in s2["channels"]:
         raise ConfigError(f"stride {s2['stride']} has no channel count", path=source,

@@ -25,6 +25,11 @@ synthetic:
 prepare:
   val_fraction: 0.1       # share of training locations held out for validation (by spatial block)
   val_block_m: 150.0      # side of the spatial blocks that go to validation whole
+  # VIGOR same-area: single panoramas instead of blocks, because its test panoramas share their aerials with
+  # training ones (the benchmark's definition) and held-out blocks do not. Measured, stage 1 (16 epochs, the
+  # default and a 384-wide last stage): validation R@1 by panorama 5.7 / 10.6 % (test 5.4 / 10.0 %), by
+  # block 0.65 / 0.65 %. Cross-area and the one-to-one benchmarks keep blocks (their tests are new places).
+  val_by: {same: panorama}
   # Sizes of the prepared arrays. Stage 1: plain resize. Stage 2: metric resize to m_per_px, then
   # centre crop or pad to aerial_px. The synthetic sizes are the paper's divided by 6.
   sizes:
@@ -44,6 +49,11 @@ model:
   # cities (6,324 queries, 1,152 aerials): C-BEV R@1 4.85 % against 3.49 % (3.89 -> 6.28 % without the prior).
   backbone: {name: convnext_atto, pretrained: false, depths: [1, 1, 2, 1], dims: [16, 32, 64, 96],
              ls_init_value: 1.0, input_norm: image}
+  # Stage 1 (the baseline) with a 4 x wider last stage, chosen on the validation (stage 1, known orientation,
+  # validation R@1 at epoch 12 / 16): VIGOR same-area (by panorama) 9.1 / 10.6 % against 5.3 / 5.7 %,
+  # CVACT-Val 50.2 / - against 44.9 / 47.3 %, CVUSA 5.9 / - against 3.5 / 7.1 %. C-BEV keeps model.backbone:
+  # with the wider last stage in both stages (and its pretraining) C-BEV's validation R@1 fell from 56 to 39 %.
+  stage1_dims: [16, 32, 64, 384]
   stage2:
     stride: 4                    # F_A / F_B stride (Table 3 ablates it)
     channels: {"4": 16, "8": 8, "16": 4}   # c for each stride (the paper: 128 / 32 / 8 at 4 / 8 / 16)

@@ -19,6 +19,7 @@ model:
   backbone: {name: convnext_base.fb_in22k_ft_in1k_384, pretrained: true, depths: null, dims: null,
              ls_init_value: null, grad_checkpointing: false, weights_dir: weights, input_norm: dataset,
              instance_norm_stages: []}
+  stage1_dims: null                # both stages ConvNeXt-B
   # weights_dir: `snakemake weights` (a local rule, on the submit host) downloads them once;
   # training jobs load weights/<name>.pth and never touch the network.
   stage2:

@@ -13,6 +13,7 @@ prepare:
   cross_dataset_m_per_px: 2.28
 model:
   backbone: {name: convnext_atto, pretrained: false, depths: [1, 1, 1, 1], dims: [8, 16, 16, 16]}
+  stage1_dims: null
   stage2:
     stride: 4
     pano_stride: 4

@@ -10,12 +10,20 @@ from tqdm import tqdm
 from cbev.data.dataset import ImageDataset
 
 
+def backbone_config(model_cfg: dict, stage: str) -> dict:
+    """The backbone of `stage`'s encoders: `model.backbone`, with `model.stage1_dims` for stage 1 when set."""
+    dims = model_cfg.get("stage1_dims")
+    if stage == "stage1" and dims is not None:
+        return {**model_cfg["backbone"], "dims": list(dims)}
+    return model_cfg["backbone"]
+
+
 def build_model(stage: str, model_cfg: dict, dataset: str, orientation: str) -> torch.nn.Module:
     """The stage's model from the `model` config section (sizes per dataset and orientation)."""
     from cbev.models.retrieval import RetrievalModel
 
     if stage == "stage1":
-        return RetrievalModel(model_cfg["backbone"])
+        return RetrievalModel(backbone_config(model_cfg, stage))
     from cbev.models.cbev_model import CBEVModel
 
     s2 = model_cfg["stage2"]

@@ -199,11 +199,11 @@ def train(stage: str, config: dict, prepared: str | Path, benchmark: str, orient
             last = None
     last = dist_utils.broadcast_from_main(last)
     if stage == "stage2" and mining_model is not None:
-        from cbev.models.retrieval import RetrievalModel
-
         # its weights come from the file: no pretrained download for a model about to be overwritten
-        miner = RetrievalModel({**config["model"]["backbone"], "pretrained": False}).to(device)
         payload = torch.load(mining_model, map_location=device, weights_only=True)
+        miner_cfg = payload.get("model_config", config["model"])
+        miner = build_model("stage1", {**miner_cfg, "backbone": {**miner_cfg["backbone"], "pretrained": False}},
+                            dataset_name, orientation).to(device)
         miner.load_state_dict(payload["model"])
         # the stage-1 model sees the aerials it was trained on (Table 6's baseline*: the metric-size ones)
         mine_with(miner, payload.get("aerial", "aerial_stage1"))

@@ -229,6 +229,7 @@ properties:
             uniqueItems: true
             default: []
             description: "ConvNeXt stages whose outputs get the first half of their channels instance-normalised (IBN-Net); [] for none (the paper)"
+      stage1_dims: {type: ["array", "null"], items: {$ref: "#/$defs/posint"}, minItems: 4, maxItems: 4, default: null, description: "channels per ConvNeXt stage of stage 1 (the baseline) alone; null: model.backbone.dims"}
       stage2:
         type: object
         additionalProperties: false
