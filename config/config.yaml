@@ -23,7 +23,7 @@ synthetic:
   cvact: {n_train: 2400, n_val: 200, n_test: 300, aerial_px: 128, pano_size: [128, 256]}
 
 prepare:
-  val_fraction: 0.1       # share of training locations held out for validation (by spatial block)
+  val_fraction: 0.1       # share of training locations held out for validation (by block, or as val_by says)
   val_block_m: 150.0      # side of the spatial blocks that go to validation whole
   # VIGOR same-area: single panoramas instead of blocks, because its test panoramas share their aerials with
   # training ones (the benchmark's definition) and held-out blocks do not. Measured, stage 1 (16 epochs, the
@@ -50,9 +50,9 @@ model:
   backbone: {name: convnext_atto, pretrained: false, depths: [1, 1, 2, 1], dims: [16, 32, 64, 96],
              ls_init_value: 1.0, input_norm: image}
   # Stage 1 (the baseline) with a 4 x wider last stage, chosen on the validation (stage 1, known orientation,
-  # validation R@1 at epoch 12 / 16): VIGOR same-area (by panorama) 9.1 / 10.6 % against 5.3 / 5.7 %,
-  # CVACT-Val 50.2 / - against 44.9 / 47.3 %, CVUSA 5.9 / - against 3.5 / 7.1 %. C-BEV keeps model.backbone:
-  # with the wider last stage in both stages (and its pretraining) C-BEV's validation R@1 fell from 56 to 39 %.
+  # R@1 at the last epoch against the 96-wide one): VIGOR same-area (by panorama) 10.6 against 5.7 %, CVACT-Val
+  # 56.8 against 47.3 %, CVUSA 15.0 against 7.1 %. C-BEV keeps model.backbone: with the wider last stage in
+  # both stages (and its pretraining) C-BEV's validation R@1 fell from 56 to 39 %.
   stage1_dims: [16, 32, 64, 384]
   stage2:
     stride: 4                    # F_A / F_B stride (Table 3 ablates it)

@@ -9,6 +9,7 @@ import torch
 from cbev.config import load_config
 from cbev.errors import ConfigError
 from cbev.inference import load_model
+from cbev.models.factory import build_model
 from cbev.train import trainer
 
 from conftest import SMOKE_CONFIG
@@ -16,9 +17,7 @@ from conftest import SMOKE_CONFIG
 WIDE = [8, 16, 16, 40]
 
 
-def test_stage1_takes_its_own_widths_and_stage2_the_backbones(tmp_path):
-    from cbev.models.factory import build_model
-
+def test_stage1_takes_its_own_widths_and_stage2_the_backbones():
     config = load_config([SMOKE_CONFIG], overrides={"model": {"stage1_dims": WIDE}})
     stage1 = build_model("stage1", config["model"], "vigor", "known").eval()
     stage2 = build_model("stage2", config["model"], "vigor", "known")
