@@ -139,6 +139,15 @@ properties:
             maximum: 0.9
             default: 0
             description: "vary each city's style by this strength (palettes, surfaces, grid angle, blocks, heights; 0: the hand-set styles); meant for the pretraining world (pretrain.vigor)"
+          districts:
+            type: object
+            additionalProperties: false
+            required: [cities, styles, size_m]
+            description: "build the named cities of districts of many street structures (cbev/data/synthetic/districts.py); meant for the pretraining world (pretrain.vigor)"
+            properties:
+              cities: {type: array, items: {enum: [Chicago, NewYork, SanFrancisco, Seattle]}, description: "cities made of districts"}
+              styles: {$ref: "#/$defs/posint", description: "structural styles per city, each drawn from a broad family with the city's own materials"}
+              size_m: {type: number, exclusiveMinimum: 0, description: "spacing of the district centres, metres"}
       cvusa:
         type: object
         additionalProperties: false

@@ -35,9 +35,10 @@ class City:
 
 
 def build_city(name: str, style: Style, frame: Frame, seed: int, dataset: str, place: int,
-               south: bool = False) -> City:
-    """Generate the world of one place and render its aerial mosaic."""
-    world = generate_world(style, frame.n, frame.cell_m, [int(seed), DATASET_CODES[dataset], place, WORLD])
+               south: bool = False, world: World | None = None) -> City:
+    """Generate the world of one place (unless `world` is given) and render its aerial mosaic."""
+    if world is None:
+        world = generate_world(style, frame.n, frame.cell_m, [int(seed), DATASET_CODES[dataset], place, WORLD])
     look = rng_for(seed, dataset, place, LOOK)
     sun = aerial.draw_sun(look, south=south)
     aerial_look = colour.aerial_colour(look)

@@ -221,6 +221,39 @@ def varied_style(style: Style, rng: np.random.Generator, amount: float) -> Style
     )
 
 
+def district_style(base: Style, rng: np.random.Generator, name: str) -> Style:
+    """A street structure drawn from a broad family of grid cities, with `base`'s materials.
+
+    Ranges span the hand-set styles and beyond (blocks 50-260 m, lots 6-34 m, median heights 5-24 m, alleys
+    in a third of the draws, any grid angle): a pretraining world of many layouts, not of one city's.
+    """
+    def span(lo: tuple[float, float], grow: tuple[float, float]) -> tuple[float, float]:
+        a = float(rng.uniform(*lo))
+        return (a, a * float(rng.uniform(*grow)))
+
+    height = float(rng.uniform(5.0, 24.0))
+    canopy_top = span((6.0, 9.0), (1.3, 1.8))
+    return replace(
+        base, name=name,
+        block_u_m=span((50.0, 130.0), (1.1, 1.4)), block_v_m=span((60.0, 200.0), (1.1, 1.3)),
+        road_m=span((8.0, 12.0), (1.2, 1.5)), sidewalk_m=float(rng.uniform(2.0, 4.5)),
+        alley_m=float(rng.uniform(3.0, 6.0)) if rng.random() < 1 / 3 else 0.0,
+        grid_angle_deg=float(rng.uniform(-45.0, 45.0)),
+        lot_m=span((6.0, 20.0), (1.3, 1.7)),
+        height_median_m=height, height_sigma=float(rng.uniform(0.15, 0.45)),
+        height_range_m=(max(4.0, 0.5 * height), min(36.0, 2.5 * height)),
+        setback_m=span((0.0, 3.0), (1.5, 3.0)) if rng.random() < 0.7 else (0.0, float(rng.uniform(0.2, 0.5))),
+        pitched_frac=float(rng.uniform(0.0, 0.8)), tower_frac=float(rng.uniform(0.0, 0.4)),
+        rooftop_frac=float(rng.uniform(0.0, 0.6)), open_lot_frac=float(rng.uniform(0.02, 0.2)),
+        yard_grass_frac=float(rng.uniform(0.1, 0.9)), street_tree_spacing_m=float(rng.uniform(7.0, 12.0)),
+        street_tree_prob=float(rng.uniform(0.3, 0.8)), park_tree_per_100m2=float(rng.uniform(0.4, 1.6)),
+        canopy_radius_m=span((1.8, 3.0), (1.4, 1.8)), canopy_top_m=canopy_top,
+        car_prob=float(rng.uniform(0.2, 0.9)), floor_m=float(rng.uniform(2.9, 3.7)),
+        window_spacing_m=span((1.6, 2.6), (1.2, 1.5)), shop_frac=float(rng.uniform(0.05, 0.8)),
+        centre_line=bool(rng.random() < 0.7),
+    )
+
+
 def canberra_style(rng: np.random.Generator, name: str) -> Style:
     """Leafy, low-rise Canberra suburbs: wide verges, detached houses, terracotta and grey roofs."""
     style = suburb_style(rng, name, grass_rgb=(0.30, 0.36, 0.16))

@@ -30,7 +30,9 @@ from cbev.data.synthetic.city import (IDS, PANO, PLACE, SPLIT, STYLE, City, buil
                                      rng_for, street_view)
 from cbev.data.synthetic.georef import Frame, coord
 from cbev.data.synthetic.panorama import MAX_RANGE_M, PanoramaSpec
-from cbev.data.synthetic.styles import VIGOR_STYLES, varied_style
+from cbev.data.synthetic.districts import composite, district_map
+from cbev.data.synthetic.styles import VIGOR_STYLES, district_style, varied_style
+from cbev.data.synthetic.world import generate_world
 from cbev.errors import ConfigError
 from cbev.io import atomic_folder
 
@@ -133,25 +135,36 @@ def write_vigor(out_dir: str | Path, cfg: dict, seed: int) -> Path:
         meta = {"generator": "cbev.data.synthetic", "seed": int(seed), "config": cfg, "cities": {}}
         for place, (name, lat, lon) in enumerate(CITIES):
             meta["cities"][name] = _write_city(root, name, lat, lon, place, tiles, per_region, aerial_px,
-                                               spec, seed, float(cfg.get("style_jitter", 0.0)))
+                                               spec, seed, float(cfg.get("style_jitter", 0.0)),
+                                               cfg.get("districts"))
         (root / "synthetic.json").write_text(json.dumps(meta, indent=1, sort_keys=True) + "\n")
     return target
 
 
-def vigor_city(place: int, tiles_per_side: int, seed: int, style_jitter: float = 0.0) -> tuple[City, int]:
+def vigor_city(place: int, tiles_per_side: int, seed: int, style_jitter: float = 0.0,
+               districts: dict | None = None) -> tuple[City, int]:
     """The world and mosaic of VIGOR city number `place` (index into CITIES) and its margin in cells;
-    `style_jitter` > 0 varies the city's style (synthetic.vigor.style_jitter, see `varied_style`)."""
+    `style_jitter` > 0 varies the city's style (synthetic.vigor.style_jitter, see `varied_style`);
+    `districts` (synthetic.vigor.districts) makes the cities it names of districts of many structures."""
     name, lat, lon = CITIES[place]
     frame, margin = city_frame(lat, lon, tiles_per_side)
     style = VIGOR_STYLES[name]
     if style_jitter > 0:  # its own seed stream: without it every other draw is unchanged
         style = varied_style(style, rng_for(seed, "vigor", place, STYLE), style_jitter)
-    return build_city(name, style, frame, seed, "vigor", place), margin
+    world = None
+    if districts and name in districts["cities"]:
+        rng = rng_for(seed, "vigor", place, STYLE, 1)
+        styles = [district_style(style, rng, f"{name}-d{k}") for k in range(districts["styles"])]
+        owner = district_map(frame.n, frame.cell_m, districts["size_m"], len(styles), rng)
+        world = composite([generate_world(st, frame.n, frame.cell_m, [int(seed), 1, place, 100 + k])
+                           for k, st in enumerate(styles)], owner)
+    return build_city(name, style, frame, seed, "vigor", place, world=world), margin
 
 
 def _write_city(root: Path, name: str, lat: float, lon: float, place: int, tiles: int, per_region: int,
-                aerial_px: int, spec: PanoramaSpec, seed: int, style_jitter: float = 0.0) -> dict:
-    city, margin = vigor_city(place, tiles, seed, style_jitter)
+                aerial_px: int, spec: PanoramaSpec, seed: int, style_jitter: float = 0.0,
+                districts: dict | None = None) -> dict:
+    city, margin = vigor_city(place, tiles, seed, style_jitter, districts)
     frame = city.frame
 
     # Aerial tiles; the satellite list runs south to north, west to east, as the real lists do.
