@@ -101,6 +101,19 @@ def _prepare(args: argparse.Namespace, config: dict) -> None:
     print(f"{args.dataset}: {len(index.queries)} panoramas, {len(index.references)} aerials -> {args.out}")
 
 
+@command("array-digests")
+def _array_digests(args: argparse.Namespace, config: dict) -> None:
+    from cbev.data.prepare import array_digests
+    from cbev.io import atomic_open
+
+    digests = array_digests(args.prepared)
+    with atomic_open(args.out) as f:
+        json.dump(digests, f, indent=1, sort_keys=True)
+        f.write("\n")
+    same = len(set(digests.values())) == 1
+    print(f"{args.prepared}: the aerial arrays are {'byte-identical' if same else 'different'} -> {args.out}")
+
+
 @command("collect")
 def _collect(args: argparse.Namespace, config: dict) -> None:
     import pandas as pd
@@ -310,6 +323,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("prepare", parents=[common], help="validate a dataset and write its prepared arrays")
     p.add_argument("--dataset", required=True, choices=dataset_names)
     p.add_argument("--out", required=True)
+    p = sub.add_parser("array-digests", parents=[common],
+                       help="SHA-256 of a prepared dataset's aerial arrays -> JSON (are they identical?)")
+    p.add_argument("--prepared", required=True, help="a prepared dataset folder, e.g. data/prepared/cvact")
+    p.add_argument("--out", required=True, help="the JSON file")
     p = sub.add_parser("train", parents=[common], help="train stage 1 (baseline) or stage 2 (C-BEV)")
     p.add_argument("stage", choices=["stage1", "stage2"])
     p.add_argument("--prepared", required=True, help="a prepared dataset folder, e.g. data/prepared/vigor")

@@ -11,6 +11,7 @@ Arrays are .npy so training memory-maps them instead of decoding images every ep
 """
 from __future__ import annotations
 
+import hashlib
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,6 +30,7 @@ from cbev.io import atomic_folder, write_csv
 ImageFile.LOAD_TRUNCATED_IMAGES = False  # a truncated file is an error, never a grey half-image
 
 ARRAY_NAMES = ("pano", "aerial_stage1", "aerial_stage2", "aerial_cross")
+AERIAL_ARRAYS = ARRAY_NAMES[1:]
 
 
 def dataset_root(config: dict, name: str) -> Path:
@@ -251,3 +253,18 @@ def prepare_dataset(name: str, config: dict, out_dir: str | Path, threads: int =
         write_csv(references, folder / "references.csv")
     return DatasetIndex(name=name, root=root, benchmarks=index.benchmarks, queries=queries,
                         references=references, skipped=index.skipped)
+
+
+def array_digests(prepared_dir: str | Path, names: tuple[str, ...] = AERIAL_ARRAYS) -> dict[str, str]:
+    """SHA-256 of each prepared array file (header and pixels): equal digests, equal arrays."""
+    out = {}
+    for name in names:
+        path = Path(prepared_dir) / f"{name}.npy"
+        if not path.is_file():
+            raise DataError("prepared array not found (run prepare)", path=path)
+        digest = hashlib.sha256()
+        with open(path, "rb") as f:
+            for chunk in iter(lambda: f.read(1 << 24), b""):
+                digest.update(chunk)
+        out[name] = digest.hexdigest()
+    return out

@@ -9,7 +9,7 @@ from pathlib import Path
 
 from cbev.config import check_consistency, deep_merge, SCHEMA_PATH
 from cbev.data.layout import check_roots
-from cbev.data.prepare import ARRAY_NAMES
+from cbev.data.prepare import AERIAL_ARRAYS, ARRAY_NAMES
 from cbev.data.registry import names as dataset_names
 from cbev.models.weights import weights_file
 from cbev.report.table_specs import TABLES
@@ -79,12 +79,23 @@ SEEDS = [int(s) for s in config["seeds"]]
 
 
 def model_path(train, orientation, stage, variant, seed=None):
-    """Stage-1 models exist only as default and metric19; other variants share the default's.
-    Figures (seed None) use the first seed's models."""
+    """Stage-1 models exist only as default and metric19; other variants share the default's, and so does
+    metric19 where it would train on the default's very arrays. Figures (seed None) use the first seed's models."""
     if stage == "stage1" and variant != "metric19":
+        variant = "default"
+    if variant == "metric19" and metric_chain_is_default(train):
         variant = "default"
     seed = SEEDS[0] if seed is None else seed
     return f"results/models/{train}/{orientation}/{stage}/{variant}/seed{seed}/model.pt"
+
+
+def metric_chain_is_default(train):
+    """Whether Table 6's metric-size chain (both stages on aerial_cross) of a training setting would train on
+    the default chain's bytes: its dataset's three aerial arrays are identical (checkpoint aerial_digests).
+    Then its models are the default's, and nothing trains twice."""
+    dataset = split_setting(train)[0]
+    digests = json.loads(Path(checkpoints.aerial_digests.get(dataset=dataset).output[0]).read_text())
+    return len({digests[a] for a in AERIAL_ARRAYS}) == 1
 
 
 # Scheduling: world generation, preparation and pretraining first (every training waits for them), then
@@ -218,6 +229,16 @@ def table_eval_csvs(number):
 
 TRAINS = training_jobs(config)
 EVALS = evaluation_jobs(config)
+
+
+def training_logs(wildcards):
+    """log.csv of every training of the grid, once each (a metric19 chain that is the default's is not drawn twice)."""
+    paths = [
+        str(Path(model_path(job.train, job.orientation, job.stage, job.variant, seed)).with_name("log.csv"))
+        for job in TRAINS.itertuples()
+        for seed in SEEDS
+    ]
+    return list(dict.fromkeys(paths))
 
 
 def has_reference():

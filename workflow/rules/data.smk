@@ -46,6 +46,24 @@ rule prepare_dataset:
         "--threads {threads} --config-json {params.cfg:q} 2>&1 | tee {log:q}"
 
 
+# Whether a dataset's aerial arrays are byte-identical (see metric_chain_is_default): the DAG of Table 6's
+# metric-size chain is settled once the dataset is prepared.
+checkpoint aerial_digests:
+    input:
+        lambda wc: [prepared(wc.dataset, f"{a}.npy") for a in AERIAL_ARRAYS],
+    output:
+        "results/data/aerial_digests/{dataset}.json",
+    log:
+        "logs/aerial_digests_{dataset}.log",
+    priority: AHEAD_OF_TRAINING
+    conda:
+        ENV
+    params:
+        prepared=lambda wc: f"{PREPARED}/{wc.dataset}",
+    shell:
+        "python -m cbev array-digests --prepared {params.prepared:q} --out {output:q} > {log:q} 2>&1"
+
+
 rule prepare:
     input:
         expand(f"{PREPARED}/{{dataset}}/references.csv", dataset=DATASETS),

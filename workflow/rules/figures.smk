@@ -7,11 +7,7 @@ FIGURE_NAMES = ["summary_bars", "reranking_examples", "pose_maps", "bev_illustra
 FIGURE_FILES = expand("figures/{name}.{ext}", name=FIGURE_NAMES, ext=["png", "pdf"])
 FIGURE_CFG = cfg_json("seed", "device", "eval")
 TRAINING_CURVE_FILES = expand("figures/training_curves.{ext}", ext=["png", "pdf"])
-TRAINING_LOGS = [
-    str(Path(model_path(job.train, job.orientation, job.stage, job.variant, seed)).with_name("log.csv"))
-    for job in TRAINS.itertuples()
-    for seed in SEEDS
-]
+
 
 # Fig. 4 and fig. 6 show unknown orientation (as in the paper), fig. 3 a north-aligned panorama, each
 # when the grid trains the VIGOR same-area models for it (else the other orientation).
@@ -56,7 +52,7 @@ rule figure_dataset_maps:
 
 rule figure_training_curves:
     input:
-        TRAINING_LOGS,
+        training_logs,
     output:
         png=report("figures/training_curves.png", caption="../report/training_curves.rst", category="Figures"),
         pdf="figures/training_curves.pdf",
