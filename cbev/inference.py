@@ -10,7 +10,7 @@ from tqdm import tqdm
 
 from cbev.data.dataset import ImageDataset
 from cbev.device import resolve_device
-from cbev.models.factory import build_model, embed
+from cbev.models.factory import embed, model_from_payload
 
 __all__ = ["load_model", "model_info", "embed", "bev_maps", "resolve_device"]
 
@@ -18,11 +18,7 @@ __all__ = ["load_model", "model_info", "embed", "bev_maps", "resolve_device"]
 def load_model(path: str | Path, device: torch.device) -> torch.nn.Module:
     """A trained model (stage 1 or 2) from its model.pt, in eval mode on `device`."""
     payload = torch.load(path, map_location=device, weights_only=True)
-    config = payload["model_config"]  # trained weights follow: no pretrained ones to fetch first
-    config = {**config, "backbone": {**config["backbone"], "pretrained": False}}
-    model = build_model(payload["stage"], config, payload["dataset"], payload["orientation"])
-    model.load_state_dict(payload["model"])
-    return model.to(device).eval()
+    return model_from_payload(payload).to(device).eval()
 
 
 def model_info(path: str | Path) -> dict:

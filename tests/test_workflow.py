@@ -243,8 +243,8 @@ def _planned_blocks(target: str) -> list[dict[str, str]]:
     """The dry run's job blocks as {field: value} (rule, input, output, priority, ...)."""
     out = _snakemake(["-n", "--forceall", "--nolock", target], REPO_ROOT).stdout
     blocks = []
-    for chunk in re.split(r"\n(?=(?:local)?rule \w+:)", out):
-        head = re.match(r"(?:local)?rule (\w+):", chunk)
+    for chunk in re.split(r"\n(?=(?:local)?(?:rule|checkpoint) \w+:)", out):
+        head = re.match(r"(?:local)?(?:rule|checkpoint) (\w+):", chunk)
         if head:
             fields = dict(re.findall(r"^\s+(\w+): (.*)$", chunk, re.M))
             blocks.append({"rule": head.group(1), **fields})

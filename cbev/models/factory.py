@@ -34,6 +34,16 @@ def build_model(stage: str, model_cfg: dict, dataset: str, orientation: str) -> 
                      temperature=s2["temperature"], normalize=s2.get("normalize", "global"))
 
 
+def model_from_payload(payload: dict) -> torch.nn.Module:
+    """The trained model a model.pt payload holds, built from its own `model_config` (without pretrained
+    weights to fetch: the trained ones are loaded over them)."""
+    cfg = payload["model_config"]
+    cfg = {**cfg, "backbone": {**cfg["backbone"], "pretrained": False}}
+    model = build_model(payload["stage"], cfg, payload["dataset"], payload["orientation"])
+    model.load_state_dict(payload["model"])
+    return model
+
+
 @torch.no_grad()
 def embed(model: torch.nn.Module, array: np.ndarray, rows: np.ndarray, device: torch.device,
           batch_size: int = 64, headings: np.ndarray | None = None, desc: str = "embed") -> torch.Tensor:

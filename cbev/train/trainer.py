@@ -25,7 +25,7 @@ from cbev.data.dataset import PairDataset, PreparedData
 from cbev.device import resolve_device
 from cbev.errors import CbevError, ConfigError
 from cbev.io import torch_save, write_csv
-from cbev.models.factory import build_model, embed
+from cbev.models.factory import build_model, embed, model_from_payload
 from cbev.train import distributed as dist_utils
 from cbev.train.checkpoint import latest_checkpoint, load_checkpoint, save_checkpoint
 from cbev.train.job_identity import job_digest
@@ -199,12 +199,8 @@ def train(stage: str, config: dict, prepared: str | Path, benchmark: str, orient
             last = None
     last = dist_utils.broadcast_from_main(last)
     if stage == "stage2" and mining_model is not None:
-        # its weights come from the file: no pretrained download for a model about to be overwritten
         payload = torch.load(mining_model, map_location=device, weights_only=True)
-        miner_cfg = payload.get("model_config", config["model"])
-        miner = build_model("stage1", {**miner_cfg, "backbone": {**miner_cfg["backbone"], "pretrained": False}},
-                            dataset_name, orientation).to(device)
-        miner.load_state_dict(payload["model"])
+        miner = model_from_payload(payload).to(device)
         # the stage-1 model sees the aerials it was trained on (Table 6's baseline*: the metric-size ones)
         mine_with(miner, payload.get("aerial", "aerial_stage1"))
         del miner
