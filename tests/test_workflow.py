@@ -68,6 +68,14 @@ def test_smoke_dag_end_to_end(tmp_path):
     for figure in ("vigor_samples.png", "summary_bars.png", "reranking_examples.pdf", "pose_maps.png",
                    "bev_illustration.png", "dataset_maps.png", "training_curves.png"):
         assert (work / "figures" / figure).stat().st_size > 1000
+    # CVACT's three aerial arrays are one array here (73 m aerials at the cross-dataset pixel size): Table 6's
+    # metric-size chain uses the default's models; CVUSA's differ, and its chain trains (compare PASS above:
+    # every Table 6 row is there and equal to the expected numbers).
+    digests = {d: json.loads((work / "results" / "data" / "aerial_digests" / f"{d}.json").read_text())
+               for d in ("cvact", "cvusa")}
+    assert len(set(digests["cvact"].values())) == 1 and len(set(digests["cvusa"].values())) == 3
+    models = work / "results" / "models"
+    assert not list(models.glob("cvact-val/*/*/metric19")) and len(list(models.glob("cvusa-main/*/*/metric19"))) == 4
     # Changing a stage-2 setting reruns the stage-2 trainings and what follows, not the worlds, their
     # preparation or any stage-1 training (each job's params hold only the config it reads).
     overlay = work / "stage2_epochs.yaml"
