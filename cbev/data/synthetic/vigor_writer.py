@@ -26,7 +26,7 @@ import numpy as np
 from cbev import geo
 from cbev.data.synthetic import files
 from cbev.data.synthetic.aerial import crop_tile
-from cbev.data.synthetic.city import (IDS, PANO, PLACE, SPLIT, STYLE, City, build_city, camera_cells,
+from cbev.data.synthetic.city import (DATASET_CODES, IDS, PANO, PLACE, SPLIT, STYLE, City, build_city, camera_cells,
                                      rng_for, street_view)
 from cbev.data.synthetic.georef import Frame, coord
 from cbev.data.synthetic.panorama import MAX_RANGE_M, PanoramaSpec
@@ -156,8 +156,10 @@ def vigor_city(place: int, tiles_per_side: int, seed: int, style_jitter: float =
         rng = rng_for(seed, "vigor", place, STYLE, 1)
         styles = [district_style(style, rng, f"{name}-d{k}") for k in range(districts["styles"])]
         owner = district_map(frame.n, frame.cell_m, districts["size_m"], len(styles), rng)
-        world = composite([generate_world(st, frame.n, frame.cell_m, [int(seed), 1, place, 100 + k])
-                           for k, st in enumerate(styles)], owner)
+        # one world per style, each its own stream (100 + k: beside the city's own purposes)
+        keys = [int(seed), DATASET_CODES["vigor"], place]
+        world = composite([generate_world(st, frame.n, frame.cell_m, keys + [100 + k]) for k, st in enumerate(styles)],
+                          owner)
     return build_city(name, style, frame, seed, "vigor", place, world=world), margin
 
 
