@@ -30,7 +30,7 @@ from cbev.io import atomic_folder, write_csv
 ImageFile.LOAD_TRUNCATED_IMAGES = False  # a truncated file is an error, never a grey half-image
 
 ARRAY_NAMES = ("pano", "aerial_stage1", "aerial_stage2", "aerial_cross")
-AERIAL_ARRAYS = ARRAY_NAMES[1:]
+AERIAL_ARRAYS = tuple(a for a in ARRAY_NAMES if a.startswith("aerial_"))
 
 
 def dataset_root(config: dict, name: str) -> Path:
@@ -262,9 +262,6 @@ def array_digests(prepared_dir: str | Path, names: tuple[str, ...] = AERIAL_ARRA
         path = Path(prepared_dir) / f"{name}.npy"
         if not path.is_file():
             raise DataError("prepared array not found (run prepare)", path=path)
-        digest = hashlib.sha256()
         with open(path, "rb") as f:
-            for chunk in iter(lambda: f.read(1 << 24), b""):
-                digest.update(chunk)
-        out[name] = digest.hexdigest()
+            out[name] = hashlib.file_digest(f, "sha256").hexdigest()
     return out

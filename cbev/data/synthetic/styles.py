@@ -232,7 +232,7 @@ def district_style(base: Style, rng: np.random.Generator, name: str) -> Style:
         return (a, a * float(rng.uniform(*grow)))
 
     height = float(rng.uniform(5.0, 24.0))
-    canopy_top = span((6.0, 9.0), (1.3, 1.8))
+    canopy_top = span((6.0, 9.0), (1.3, 1.8))  # drawn before the rest: the measured worlds' order
     return replace(
         base, name=name,
         block_u_m=span((50.0, 130.0), (1.1, 1.4)), block_v_m=span((60.0, 200.0), (1.1, 1.3)),
