@@ -89,7 +89,11 @@ pretrain:
   benchmark: cross
   vigor: {tiles_per_side: 24}
   stage1: {epochs: 10, random_epochs: 4}
-  stage2: {epochs: 12, random_epochs: 12}
+  # 21 epochs (12 before): the cross-area C-BEV (known orientation) on the unseen cities (6,324 queries,
+  # 1,152 aerials; validation, see `snakemake unseen_cities`) R@1 6.33 % (no prior 7.38 %), 3.52 m against
+  # 5.08 % (6.50 %), 3.88 m after 12 epochs; the same number of steps on a world of 32 tiles per side (12
+  # epochs of 1.8 x the pairs) gave 6.39 % (7.26 %), 3.67 m, and 8 epochs of it 3.81 %: steps, not pairs.
+  stage2: {epochs: 21, random_epochs: 21}
 
 train:
   num_workers: 0
@@ -105,7 +109,9 @@ train:
   # columns val_r1 (both stages) and val_median_m (stage 2). Stage 2 scores a fixed subset of val_queries
   # validation queries against a fixed set of val_queries training-area aerials; stage 1 all of them.
   validate: true
-  val_queries: 64
+  # 128 (64 before): one query is 0.8 points of R@1. The models do not change with it (validation draws
+  # no training randomness).
+  val_queries: 128
   # The paper: batch 128 / 18, 40 / 20 epochs, lr 1e-3 / 1e-4, temperature 0.01 in both stages.
   # Stage 1 from (near) scratch: a cold temperature first drives every embedding to one point (the loss sits
   # at ln(batch) for epochs). Measured, 6 epochs from scratch, CVACT-Val validation R@1 among 243 aerials
