@@ -139,7 +139,10 @@ train:
   # Stage 2's temperature is model.stage2.temperature (it scales the pose logits inside the score).
   # CVUSA's stage 2 needs 10 epochs: validation R@1 (64 queries) known 39.1 % after 5 and rising (37.5 at
   # epoch 4), 59.4 % after 10 (56.3 at 8); unknown 15.6 % after 5, 40.6 % after 10 (40.6 at 8).
-  stage2: {epochs: {vigor: 5, cvusa: 10, cvact: 5}, random_epochs: 2, batch_size: 32, lr: 1.0e-3, weight_decay: 0.01, warmup_epochs: 1,
+  # unknown_epochs: CVUSA's unknown-orientation stage 2 (from its known twin) still rises after 10: validation
+  # R@1 (128 queries) 28.9 % after 10 (29.7 at 9), 39.8 % after 20 (39.1 at 16); 15 s an epoch.
+  stage2: {epochs: {vigor: 5, cvusa: 10, cvact: 5}, unknown_epochs: {vigor: 5, cvusa: 20, cvact: 5},
+           random_epochs: 2, batch_size: 32, lr: 1.0e-3, weight_decay: 0.01, warmup_epochs: 1,
            mining_every: 2, label_smoothing: 0.1, min_distance_m: 0.0, checkpoint_every: 20}
 
 eval:

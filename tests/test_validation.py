@@ -165,6 +165,21 @@ def test_stage2_subset_and_candidates_are_fixed_and_sized():
     assert len(_build("stage2", tiny_data(), n=64).candidates) == TRAIN_REFS
 
 
+
+@pytest.mark.parametrize("stage", ["stage1", "stage2"])
+def test_held_out_blocks_leave_out_queries_whose_positive_was_trained(stage):
+    # Validation queries 4-7 (positives 4-7); training queries 0-3. Query 4's positive is made training
+    # query 0's, query 5's positive a semi-positive of training query 1; 6 and 7 are unseen.
+    data = tiny_data()
+    data.queries.loc[4, "pos"] = 0
+    data.queries["semi"] = ["", "5", "", "", "", "", "", "", "", ""]
+    kept = Validator.build(stage, data, "same", "known", "aerial_stage1", 64, 0, torch.device("cpu"),
+                           exclude_shared=True)
+    assert sorted(kept.rows) == [6, 7]
+    assert list(kept.candidates[kept.positives]) == [6, 7]
+    everything = Validator.build(stage, data, "same", "known", "aerial_stage1", 64, 0, torch.device("cpu"))
+    assert sorted(everything.rows) == [4, 5, 6, 7]
+
 def test_stage2_without_pose_columns_logs_no_median(config):
     data = tiny_data()
     data.queries = data.queries.drop(columns=["cam_row_stage2", "cam_col_stage2"])

@@ -218,8 +218,11 @@ def train(stage: str, config: dict, prepared: str | Path, benchmark: str, orient
     autocast = (torch.autocast("cuda", dtype=torch.bfloat16) if device.type == "cuda" else nullcontext())
     # Validation runs on rank 0 (the other ranks receive its numbers) and draws no training randomness.
     validate = bool(config["train"]["validate"])
+    # Held-out blocks: validation queries whose positive training has embedded are left out.
+    by_block = (config["prepare"].get("val_by") or {}).get(benchmark, "block") == "block"
     validator = (Validator.build(stage, data, benchmark, orientation, aerial_array,
-                                 int(config["train"]["val_queries"]), seed, device, pose_temperature(config))
+                                 int(config["train"]["val_queries"]), seed, device, pose_temperature(config),
+                                 exclude_shared=by_block)
                  if validate and dist_utils.is_main() else None)
     every = int(tcfg["mining_every"])
 
@@ -299,7 +302,8 @@ def train(stage: str, config: dict, prepared: str | Path, benchmark: str, orient
         if stage == "stage1":
             # Built here even when per-epoch validation is off: the prior's temperature needs it once.
             calib = validator or Validator.build(stage, data, benchmark, orientation, aerial_array,
-                                                 int(config["train"]["val_queries"]), seed, device)
+                                                 int(config["train"]["val_queries"]), seed, device,
+                                                 exclude_shared=by_block)
             with preserved_rng(device):
                 calibrated = calib.prior_temperature(net)
             if calibrated is not None:

@@ -20,6 +20,12 @@ each validation panorama gets one fixed seeded heading (`fixed_test_headings`), 
 A benchmark without validation queries logs NaN. Nothing is selected on these numbers: training keeps
 its last epoch's model.
 
+Held-out blocks (`exclude_shared`): a validation query whose positive aerial is also a training query's
+positive or semi-positive is left out. VIGOR's tiles overlap by half and reach across block borders, so
+such a query asks for an aerial training has already embedded: on the synthetic cross-area split 128 of
+375 queries did, and they gave the validation R@1 (4.7 % against 0.4 % on the others). A benchmark
+validated by single panoramas (`prepare.val_by`) shares its aerials on purpose and keeps them all.
+
 Validation consumes no random numbers of the generators training draws from: `preserved_rng` restores
 torch's (CPU and CUDA), numpy's global and python's generators afterwards (a DataLoader draws its base
 seed from torch's), so a training is the same with and without it.
@@ -93,6 +99,15 @@ def _ranks(scores: torch.Tensor, positives: torch.Tensor) -> torch.Tensor:
     return (scores > positive).sum(1).cpu()
 
 
+def shared_positive(queries, rows: np.ndarray, train_rows: np.ndarray) -> np.ndarray:
+    """(len(rows),) bool: the query's positive is a positive or semi-positive of a training query."""
+    seen = set(queries["pos"].to_numpy()[train_rows].tolist())
+    if "semi" in queries:
+        for item in queries["semi"].to_numpy()[train_rows]:
+            seen.update(int(s) for s in str(item).split())
+    return np.isin(queries["pos"].to_numpy()[rows], np.array(sorted(seen), dtype=np.int64))
+
+
 def recall_at_1(ranks: torch.Tensor) -> float:
     """R@1 in percent: the share of queries whose positive has rank 0."""
     return 100.0 * float((ranks == 0).double().mean()) if len(ranks) else float("nan")
@@ -123,8 +138,10 @@ class Validator:
     @classmethod
     def build(cls, stage: str, data: PreparedData, benchmark: str, orientation: str, aerial_array: str,
               n_queries: int, seed: int, device: torch.device,
-              pose_temperature: float | None = None) -> "Validator":
+              pose_temperature: float | None = None, exclude_shared: bool = False) -> "Validator":
         rows = data.split_rows(benchmark, "val")
+        if exclude_shared:
+            rows = rows[~shared_positive(data.queries, rows, data.split_rows(benchmark, "train"))]
         width = data.arrays["pano"].shape[2]
         headings = (fixed_test_headings(len(rows), width, seed) if orientation == "unknown"
                     else np.zeros(len(rows)))
