@@ -209,6 +209,8 @@ def write_log(root: Path, train: str, orientation: str, stage: str, variant: str
     epoch = np.arange(1, epochs + 1)
     log = {"epoch": epoch, "loss": 5.0 / epoch, "lr": 1e-3, "in_batch_r1": 0.1 * epoch, "seconds": 1.0,
            "data_seconds": 0.1, "val_r1": 2.0 * epoch if validated else np.nan}
+    if stage == "stage1":
+        log["val_median_rank_pct"] = 50.0 - 10.0 * epoch if validated else np.nan
     if stage == "stage2":
         log["val_median_m"] = 15.0 - epoch if validated else np.nan
     path = root / train / orientation / stage / variant / f"seed{seed}" / "log.csv"
@@ -229,17 +231,22 @@ def test_training_curves(tmp_path, config):
     one = frame[(frame["train"] == "vigor-same") & (frame["stage"] == "stage2") & (frame["variant"] == "stride8")]
     assert one["val_median_m"].tolist() == [14.0, 13.0, 12.0, 11.0] and set(one["seed"]) == {0}
     assert frame[frame["stage"] == "stage1"]["val_median_m"].isna().all()  # stage 1 logs no pose
+    rank = frame[(frame["train"] == "vigor-same") & (frame["stage"] == "stage1") & (frame["orientation"] == "known")]
+    assert rank["val_median_rank_pct"].tolist() == [40.0, 30.0, 20.0, 10.0]
+    assert frame[frame["stage"] == "stage2"]["val_median_rank_pct"].isna().all()
     png, pdf = build_twice(tmp_path, "training_curves", config, logs=logs)
     check_outputs(png, pdf, (600, 600))
     fig = draw_training_curves(frame)
-    # 5 rows (stage 1 loss and R@1, stage 2 loss, R@1 and median error) x 2 settings in the grid's order.
-    assert len(fig.axes) == 10 and [ax.get_title() for ax in fig.axes[:2]] == ["vigor-same", "cvact-val"]
+    # 6 rows (stage 1 loss, R@1 and median rank, stage 2 loss, R@1 and median error) x 2 settings in the
+    # grid's order.
+    assert len(fig.axes) == 12 and [ax.get_title() for ax in fig.axes[:2]] == ["vigor-same", "cvact-val"]
     labels = [t.get_text() for t in fig.legends[0].get_texts()]
     assert labels[0] == "default, known orientation" and "stride8, known orientation" in labels
     assert "metric19, known orientation" in labels
     # cvact-val's stage-1 validation is not logged: its panel says so instead of drawing nothing.
     assert [t.get_text() for t in fig.axes[3].texts] == ["not logged"]
-    assert len(fig.axes[4].lines) == 4  # vigor-same stage-2 loss: 2 orientations, stride8, a second seed
+    assert [t.get_text() for t in fig.axes[5].texts] == ["not logged"]
+    assert len(fig.axes[6].lines) == 4  # vigor-same stage-2 loss: 2 orientations, stride8, a second seed
 
 
 def test_training_curves_bad_input(tmp_path, config):

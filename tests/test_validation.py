@@ -87,7 +87,8 @@ def test_stage1_r1_on_planted_embeddings():
     validator = _build("stage1", tiny_data(pano, aerial))
     np.testing.assert_array_equal(validator.rows, [4, 5, 6, 7])
     np.testing.assert_array_equal(validator.candidates, np.arange(TRAIN_REFS))
-    assert validator(MeanColour()) == {"val_r1": 75.0}
+    # ranks 0, 0, >= 1, 0: three of four found, median rank 0
+    assert validator(MeanColour()) == {"val_r1": 75.0, "val_median_rank_pct": 0.0}
     assert validator.chance == pytest.approx(100.0 / TRAIN_REFS)
 
 
@@ -105,9 +106,12 @@ def test_stage1_r1_equals_brute_force(config, orientation):
         a = model(torch.stack([to_tensor(data.arrays["aerial_stage1"][i]) for i in range(TRAIN_REFS)]))
     sims = (q @ a.T).numpy()
     pos = np.array(POSITIVES)[val_rows]
-    brute = 100.0 * np.mean([(sims[i] > sims[i, p]).sum() == 0 for i, p in enumerate(pos)])
-    got = validator(model)["val_r1"]
-    assert got == pytest.approx(brute)
+    brute_ranks = np.array([(sims[i] > sims[i, p]).sum() for i, p in enumerate(pos)])
+    out = validator(model)
+    got = out["val_r1"]
+    assert got == pytest.approx(100.0 * np.mean(brute_ranks == 0))
+    # torch's median of an even count is the lower middle value
+    assert out["val_median_rank_pct"] == pytest.approx(100.0 * np.sort(brute_ranks)[(len(pos) - 1) // 2] / TRAIN_REFS)
     # ... and the evaluation's retrieval of the same embeddings
     _, _, ranks = retrieve(q, a, torch.as_tensor(pos), 1, progress=False)
     assert got == pytest.approx(recall_at_k(ranks.numpy(), [1])[1])

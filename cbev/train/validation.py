@@ -5,7 +5,9 @@ places are unseen in training; their positives are training-area aerials (the `t
 references). Each epoch's log.csv row gets:
 
 - stage 1, `val_r1`: R@1 (%) of every validation query against every training-area aerial of the
-  benchmark, by cosine of the stage-1 embeddings;
+  benchmark, by cosine of the stage-1 embeddings, and `val_median_rank_pct`: the median rank of the
+  positive among them in % of their number (a random ranking 50 %), which moves where a weak stage 1's
+  R@1 is a query or two;
 - stage 2, `val_r1` and `val_median_m`: on a fixed subset of `train.val_queries` validation queries
   (a seeded sample, the same every epoch), R@1 (%) among one fixed candidate set of `train.val_queries`
   training-area aerials (the subset's positives, topped up with a seeded sample of the other
@@ -45,7 +47,7 @@ from cbev.models.factory import embed
 from cbev.models.matching import score_volume
 from cbev.models.pose import expected_pose, position_errors_m
 
-VAL_COLUMNS = {"stage1": ("val_r1",), "stage2": ("val_r1", "val_median_m")}
+VAL_COLUMNS = {"stage1": ("val_r1", "val_median_rank_pct"), "stage2": ("val_r1", "val_median_m")}
 BATCH = 64         # images per stage-2 encoder batch
 PAIR_CHUNK = 8     # stage-2 queries scored against all candidates at a time
 
@@ -193,7 +195,9 @@ class Validator:
 
     def _stage1(self, model: torch.nn.Module) -> dict[str, float]:
         q, r = self._embeddings(model)
-        return {"val_r1": recall_at_1(positive_ranks(q, r, torch.from_numpy(self.positives)))}
+        ranks = positive_ranks(q, r, torch.from_numpy(self.positives))
+        return {"val_r1": recall_at_1(ranks),
+                "val_median_rank_pct": 100.0 * float(ranks.double().median()) / len(self.candidates)}
 
     @torch.no_grad()
     def prior_temperature(self, model: torch.nn.Module) -> float | None:

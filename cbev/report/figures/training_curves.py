@@ -1,7 +1,7 @@
 """Training curves: loss and validation metrics per epoch of every training of a run (not in the paper).
 
 Small multiples: one column per training setting (vigor-same, vigor-cross, cvusa-main, cvact-val), one
-row per stage and quantity (stage 1: loss, validation R@1; stage 2: loss, validation R@1, validation
+row per stage and quantity (stage 1: loss, validation R@1 and median rank; stage 2: loss, validation R@1, validation
 median position error). Within a panel one line per training job: the colour is the variant, the line
 style the orientation (solid known, dashed unknown); several seeds draw one line each in the job's style.
 The logs are the `log.csv` files the trainings write (cbev.train.trainer, columns of
@@ -25,8 +25,10 @@ from cbev.report.figures.output import figure_style, new_figure
 LOG_PATH = re.compile(r"(?P<train>[a-z]+-[a-z]+)/(?P<orientation>known|unknown)/(?P<stage>stage[12])/"
                       r"(?P<variant>[a-z0-9]+)/seed(?P<seed>[0-9]+)/log\.csv$")
 ROWS = (("stage1", "loss", "stage 1\nloss"), ("stage1", "val_r1", "stage 1\nvalidation R@1 (%)"),
+        ("stage1", "val_median_rank_pct", "stage 1\nvalidation median\nrank (% of aerials)"),
         ("stage2", "loss", "stage 2\nloss"), ("stage2", "val_r1", "stage 2\nvalidation R@1 (%)"),
         ("stage2", "val_median_m", "stage 2\nvalidation median error (m)"))
+VALIDATION = ("val_r1", "val_median_rank_pct", "val_median_m")  # older logs lack some: NaN
 STYLES = {"known": "-", "unknown": "--"}
 COLOURS = ("#3b75af", "#d1472c", "#519e3e", "#8d69b8", "#ef8636", "#84584e", "#7f7f7f")
 
@@ -49,10 +51,10 @@ def read_training_logs(paths: Iterable[str | Path]) -> pd.DataFrame:
         missing = {"epoch", "loss"} - set(log.columns)
         if missing:
             raise DataError(f"training log lacks columns {sorted(missing)}", path=path)
-        for column in ("val_r1", "val_median_m"):
+        for column in VALIDATION:
             if column not in log:
                 log[column] = np.nan
-        frames.append(log[["epoch", "loss", "val_r1", "val_median_m"]]
+        frames.append(log[["epoch", "loss", *VALIDATION]]
                       .assign(**{k: v for k, v in match.groupdict().items() if k != "seed"},
                               seed=int(match["seed"])))
     if not frames:
