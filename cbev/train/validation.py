@@ -40,9 +40,11 @@ from dataclasses import dataclass
 from typing import Iterator
 
 import numpy as np
+import pandas as pd
 import torch
 
 from cbev.data.dataset import ImageDataset, PreparedData, fixed_test_headings
+from cbev.data.index import parse_semi
 from cbev.models.factory import embed
 from cbev.models.matching import score_volume
 from cbev.models.pose import expected_pose, position_errors_m
@@ -101,13 +103,12 @@ def _ranks(scores: torch.Tensor, positives: torch.Tensor) -> torch.Tensor:
     return (scores > positive).sum(1).cpu()
 
 
-def shared_positive(queries, rows: np.ndarray, train_rows: np.ndarray) -> np.ndarray:
+def shared_positive(queries: pd.DataFrame, rows: np.ndarray, train_rows: np.ndarray) -> np.ndarray:
     """(len(rows),) bool: the query's positive is a positive or semi-positive of a training query."""
-    seen = set(queries["pos"].to_numpy()[train_rows].tolist())
+    seen = [queries["pos"].to_numpy()[train_rows]]
     if "semi" in queries:
-        for item in queries["semi"].to_numpy()[train_rows]:
-            seen.update(int(s) for s in str(item).split())
-    return np.isin(queries["pos"].to_numpy()[rows], np.array(sorted(seen), dtype=np.int64))
+        seen += parse_semi(queries["semi"].iloc[train_rows])
+    return np.isin(queries["pos"].to_numpy()[rows], np.concatenate(seen))
 
 
 def recall_at_1(ranks: torch.Tensor) -> float:
