@@ -16,7 +16,7 @@ datasets:
 synthetic:
   seed: 0
   # More panoramas per place and fewer epochs cost the same compute and generalise instead of memorising:
-  # VIGOR 5,292 panoramas (2,337 same-area training pairs; 2 per region gave 1,244 and 544), CVUSA / CVACT
+  # VIGOR 5,292 panoramas (2,337 same-area training pairs when validation held out blocks; 2 per region gave 1,244 and 544), CVUSA / CVACT
   # 2,400 training pairs (600 before). Measured: CVACT-Val test C-BEV R@1 84 % (no prior) against 62.5 %.
   vigor: {tiles_per_side: 16, panos_per_region: 12, aerial_px: 128, pano_size: [128, 256]}
   cvusa: {n_train: 2400, n_test: 200, aerial_px: 128, pano_size: [64, 352]}
@@ -76,7 +76,7 @@ pretrain:
   # trained once on a VIGOR-like world of its own (world seed `seed`, synthetic.vigor with the `vigor`
   # overrides), on that world's `benchmark` training split ("cross": its two training-style cities only, so no
   # test city's style is seen), and every training of the stage that starts from nothing starts from its
-  # weights (those that fit: another stride's heads start fresh). Baseline and C-BEV get the same treatment.
+  # weights (those that fit: another stride's heads start fresh). `stages` says which stages use it.
   # Measured (C-BEV, VIGOR same-area validation, 1,024 aerials, reranking all of them): from scratch R@1
   # 2.6 % and 6.5 m after 30 epochs (held-out R@1 stalls after 11: the 2,337 pairs are memorised);
   # pretrained on 2,337 pairs of another world, 10.4 % and 3.7 m; on 6,325 pairs (this world), 18.5 %, 2.4 m.
@@ -118,7 +118,7 @@ train:
   # (chance 0.4 %): T 0.05 0.4 %, 0.1 2.9 %, 0.2 4.5 %, 0.3 2.1 %; VIGOR same-area validation R@100 among
   # 1,024: 0.05 32.8 %, 0.1 39.0 %, 0.2 39.6 %. Stage 2 learns at the paper's 0.01.
   # random_epochs: random batches before hard-negative mining (GPS neighbours on random weights are the
-  # query's own surroundings). Epochs are few because every training starts from the pretraining models
+  # query's own surroundings). Stage-2 epochs are few because every stage-2 training starts from its pretraining
   # (section pretrain): a pretrained stage 2's validation R@1 no longer rises after 5 of 8 epochs (measured).
   # Stage 2 then mines (2 random epochs of 8 gave 10.4 % against 7.8 % with 8 random, measured).
   # Stage 1 from scratch (see pretrain.stages), until its validation R@1 stops rising: CVACT-Val
@@ -140,7 +140,7 @@ train:
   # CVUSA's stage 2 needs 10 epochs: validation R@1 (64 queries) known 39.1 % after 5 and rising (37.5 at
   # epoch 4), 59.4 % after 10 (56.3 at 8); unknown 15.6 % after 5, 40.6 % after 10 (40.6 at 8).
   # unknown_epochs: CVUSA's unknown-orientation stage 2 (from its known twin) still rises after 10: validation
-  # R@1 (128 queries) 28.9 % after 10 (29.7 at 9), 39.8 % after 20 (39.1 at 16); 15 s an epoch.
+  # R@1 (128 queries) 28.9 % after 10 (29.7 at 9), 39.8 % after 20 (39.1 at 16); 15-20 s an epoch.
   stage2: {epochs: {vigor: 5, cvusa: 10, cvact: 5}, unknown_epochs: {vigor: 5, cvusa: 20, cvact: 5},
            random_epochs: 2, batch_size: 32, lr: 1.0e-3, weight_decay: 0.01, warmup_epochs: 1,
            mining_every: 2, label_smoothing: 0.1, min_distance_m: 0.0, checkpoint_every: 20}
