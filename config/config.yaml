@@ -16,8 +16,9 @@ datasets:
 synthetic:
   seed: 0
   # More panoramas per place and fewer epochs cost the same compute and generalise instead of memorising:
-  # VIGOR 5,292 panoramas (2,337 same-area training pairs when validation held out blocks; 2 per region gave 1,244 and 544), CVUSA / CVACT
-  # 2,400 training pairs (600 before). Measured: CVACT-Val test C-BEV R@1 84 % (no prior) against 62.5 %.
+  # VIGOR 5,292 panoramas (2,337 same-area training pairs when validation held out blocks; 2 per region gave
+  # 1,244 and 544), CVUSA / CVACT 2,400 training pairs (600 before). Measured: CVACT-Val test C-BEV R@1 84 %
+  # (no prior) against 62.5 %.
   vigor: {tiles_per_side: 16, panos_per_region: 12, aerial_px: 128, pano_size: [128, 256]}
   cvusa: {n_train: 2400, n_test: 200, aerial_px: 128, pano_size: [64, 352]}
   cvact: {n_train: 2400, n_val: 200, n_test: 300, aerial_px: 128, pano_size: [128, 256]}
