@@ -105,3 +105,27 @@ def test_rotate_augmentation_is_one_switch_or_one_per_dataset():
         "rotate_augmentation"] == per
     with pytest.raises(ConfigError, match="rotate_augmentation"):
         load_config(overrides={"train": {"stage2": {"rotate_augmentation": {"vigor": False}}}})
+
+
+def test_shift_moves_the_camera_pixel_into_the_centred_square():
+    """Every pixel moves by one shift, what the shift uncovers is zero, and the camera pixel lands within
+    the centred square of side `side` x the image's, at places that vary."""
+    from cbev.data.dataset import shift_to
+    n, side = 64, 0.5
+    rows, cols = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
+    aerial = np.stack([rows + 1, cols + 1, np.full_like(rows, 255)], -1).astype(np.uint8)  # encodes its pixel
+    rng = np.random.default_rng(0)
+    for cam in ((16.0, 47.9), (40.2, 20.0), (32.0, 32.0)):
+        landed = set()
+        for _ in range(30):
+            out = shift_to(aerial, np.array(cam), rng, side)
+            covered = out[..., 2] == 255
+            dr = rows[covered] - (out[..., 0][covered].astype(int) - 1)
+            dc = cols[covered] - (out[..., 1][covered].astype(int) - 1)
+            assert len(set(dr)) == 1 and len(set(dc)) == 1  # one translation
+            dr, dc = int(dr[0]), int(dc[0])
+            assert int(covered.sum()) == (n - abs(dr)) * (n - abs(dc)) and not out[~covered].any()
+            r, c = cam[0] + dr, cam[1] + dc
+            assert abs(r - n / 2) <= side * n / 2 + 0.5 and abs(c - n / 2) <= side * n / 2 + 0.5
+            landed.add((round(r), round(c)))
+        assert len(landed) > 15

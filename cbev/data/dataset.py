@@ -95,6 +95,18 @@ def roll_heading(pano: np.ndarray, heading_deg: float) -> np.ndarray:
     return np.roll(pano, -shift, axis=1)
 
 
+def shift_to(aerial: np.ndarray, camera_px: np.ndarray, rng: np.random.Generator, side: float) -> np.ndarray:
+    """The aerial translated (zero fill) so that the camera at pixel `camera_px` lands at a uniform point of
+    the centred square of side `side` x the image's."""
+    n = aerial.shape[0]
+    target = n / 2 + (rng.random(2) - 0.5) * side * n
+    dr, dc = (int(round(d)) for d in target - camera_px)
+    out = np.zeros_like(aerial)
+    out[max(0, dr):n + min(0, dr), max(0, dc):n + min(0, dc)] = \
+        aerial[max(0, -dr):n - max(0, dr), max(0, -dc):n - max(0, dc)]
+    return out
+
+
 def fixed_test_headings(n: int, width: int, seed: int) -> np.ndarray:
     """One fixed heading per test query, uniform over 360 degrees, quantised to whole columns."""
     shifts = np.random.default_rng(seed).integers(0, width, size=n)
@@ -106,13 +118,15 @@ class PairDataset(Dataset):
 
     mode: 'known' or 'unknown' orientation. augment: training augmentations (when `rotate`, a random k*90
     rotation of both views and flips when `flip`; a colour jitter of each view of strength `colour_jitter`;
-    with unknown orientation a random heading per sample whether or not `rotate`); without it, known
+    with unknown orientation a random heading per sample whether or not `rotate`; with `shift` > 0 the
+    aerial is translated so that the camera lands uniformly in the centred square of side `shift` x the
+    aerial's, zero fill, so no two samples of one tile show it at the same place); without it, known
     orientation is north-aligned and unknown orientation uses the fixed seeded test headings.
     """
 
     def __init__(self, data: PreparedData, rows: np.ndarray, aerial: str, mode: str,
                  augment: bool, flip: bool = False, seed: int = 0, colour_jitter: float = 0.0,
-                 rotate: bool = True) -> None:
+                 rotate: bool = True, shift: float = 0.0) -> None:
         if mode not in ("known", "unknown"):
             raise ValueError(f"orientation mode must be 'known' or 'unknown', not {mode!r}")
         self.data, self.rows, self.mode, self.augment, self.flip = data, np.asarray(rows), mode, augment, flip
@@ -120,7 +134,15 @@ class PairDataset(Dataset):
         self.aerial = data.arrays[aerial]
         self.pos = data.queries["pos"].to_numpy()
         self.seed = seed
-        self.colour_jitter, self.rotate = colour_jitter, rotate
+        self.colour_jitter, self.rotate, self.shift = colour_jitter, rotate, shift
+        if shift > 0:
+            # the camera's pixel in this aerial array (queries.csv: cam_row_stage1 for aerial_stage1, ...)
+            suffix = aerial.removeprefix("aerial_")
+            cols = [f"cam_row_{suffix}", f"cam_col_{suffix}"]
+            if not set(cols) <= set(data.queries.columns):
+                raise DataError(f"shift augmentation needs the camera's pixel in {aerial} (columns {cols})",
+                                path=data.folder / "queries.csv")
+            self.camera_px = data.queries[cols].to_numpy(np.float64)
         self.epoch = 0
         width = self.pano.shape[2]
         self.headings = (fixed_test_headings(len(self.rows), width, seed) if mode == "unknown"
@@ -143,6 +165,8 @@ class PairDataset(Dataset):
             # worker order, and a resumed run continues the same sequence.
             rng = np.random.default_rng((self.seed, self.epoch, q))
             k = 0
+            if self.shift > 0:
+                aerial = shift_to(aerial, self.camera_px[q], rng, self.shift)
             if self.rotate:
                 if self.flip and rng.random() < 0.5:  # mirror the scene in both views (still north-up)
                     aerial, pano = aerial[:, ::-1], pano[:, ::-1]

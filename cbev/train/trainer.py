@@ -138,7 +138,8 @@ def train(stage: str, config: dict, prepared: str | Path, benchmark: str, orient
     aerial_array = aerial_array or ("aerial_stage1" if stage == "stage1" else "aerial_stage2")
     train_set = PairDataset(data, rows, aerial_array, orientation, augment=True,
                             flip=(stage == "stage1"), seed=seed, colour_jitter=tcfg.get("colour_jitter", 0.0),
-                            rotate=rotate_augmentation(tcfg, dataset_name))
+                            rotate=rotate_augmentation(tcfg, dataset_name),
+                            shift=float(per_dataset(tcfg.get("shift_augmentation", 0.0), dataset_name, 0.0)))
     queries = data.queries.iloc[rows]
     # Stage 2 fills each batch with the hardest neighbours of a single query (the paper's wording);
     # stage 1 mixes nearest and drawn neighbours of several seeds (the sampler's defaults).

@@ -38,6 +38,15 @@ $defs:
       vigor: {type: boolean}
       cvusa: {type: boolean}
       cvact: {type: boolean}
+  fraction: {type: number, minimum: 0, maximum: 1}
+  per_dataset_fraction:
+    type: object
+    additionalProperties: false
+    required: [vigor, cvusa, cvact]
+    properties:
+      vigor: {$ref: "#/$defs/fraction"}
+      cvusa: {$ref: "#/$defs/fraction"}
+      cvact: {$ref: "#/$defs/fraction"}
   train_stage:
     type: object
     additionalProperties: false
@@ -72,6 +81,12 @@ $defs:
         oneOf:
           - type: boolean
           - {$ref: "#/$defs/per_dataset_bool"}
+      shift_augmentation:
+        default: 0
+        description: "translate each training aerial (zero fill) so that its camera lands at a uniform point of the centred square of this fraction of the aerial's side (VIGOR's positives hold the camera in the central half: 0.5); 0 off. One fraction, or one per dataset"
+        oneOf:
+          - {$ref: "#/$defs/fraction"}
+          - {$ref: "#/$defs/per_dataset_fraction"}
       colour_jitter:
         type: number
         minimum: 0
