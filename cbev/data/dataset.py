@@ -120,7 +120,7 @@ class PairDataset(Dataset):
     rotation of both views and flips when `flip`; a colour jitter of each view of strength `colour_jitter`;
     with unknown orientation a random heading per sample whether or not `rotate`; with `shift` > 0 the
     aerial is translated so that the camera lands uniformly in the centred square of side `shift` x the
-    aerial's, zero fill, so no two samples of one tile show it at the same place); without it, known
+    aerial's, zero fill, so samples of one tile seldom show it at the same place); without it, known
     orientation is north-aligned and unknown orientation uses the fixed seeded test headings.
     """
 
