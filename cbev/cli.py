@@ -191,15 +191,18 @@ def _train(args: argparse.Namespace, config: dict) -> None:
 
 @command("evaluate")
 def _evaluate(args: argparse.Namespace, config: dict) -> None:
-    from cbev.eval.evaluate import Setting, evaluate
+    from cbev.eval.evaluate import Setting, evaluate, per_query_frame
     from cbev.io import write_csv
 
     setting = Setting(dataset=args.label_dataset or Path(args.prepared).name, split=args.label_split or args.benchmark,
                       benchmark=args.benchmark, orientation=args.orientation, variant=args.variant,
                       aerial_stage1=args.aerial_stage1, aerial_stage2=args.aerial_stage2,
                       pose_only=args.pose_only)
+    per_query = {} if args.per_query else None
     rows = evaluate(config, Path(args.prepared), setting, Path(args.stage1),
-                    Path(args.stage2) if args.stage2 else None)
+                    Path(args.stage2) if args.stage2 else None, per_query=per_query)
+    if args.per_query:
+        write_csv(per_query_frame(per_query), args.per_query, float_format="%.4f")
     write_csv(rows, args.out, float_format="%.4f")
     print(rows.to_string(index=False))
 
@@ -358,6 +361,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--pose-only", action="store_true",
                    help="only the pose errors on matching pairs (what Table 7 reports): no retrieval or reranking")
     p.add_argument("--out", required=True)
+    p.add_argument("--per-query", default=None, metavar="CSV",
+                   help="also write one row per test query here: its city, the rank of its positive (baseline, "
+                        "C-BEV with and without the prior) and its pose errors")
     p = sub.add_parser("collect", parents=[common], help="concatenate result CSVs into one")
     p.add_argument("inputs", nargs="+")
     p.add_argument("--out", required=True)

@@ -59,6 +59,25 @@ def evaluation_set(data: PreparedData, setting: Setting,
     return rows, refs, positives, headings
 
 
+# `cbev evaluate --per-query`: one row per test query (ranks count from 1, the top candidate).
+PER_QUERY_COLUMNS = ("query", "city", "positive", "rank_baseline", "rank_cbev", "rank_cbev_noprior",
+                     "error_m_cbev", "error_m_centre_guess", "error_deg_cbev")
+
+
+def query_columns(data: PreparedData, rows: np.ndarray, refs: np.ndarray, positives: np.ndarray) -> dict:
+    """The per-query table's identifying columns: the panorama's name, its city (VIGOR), its positive."""
+    out = {"query": data.queries["name"].to_numpy()[rows],
+           "positive": data.references["name"].to_numpy()[refs[positives]]}
+    if "city" in data.queries.columns:
+        out["city"] = data.queries["city"].to_numpy()[rows]
+    return out
+
+
+def per_query_frame(columns: dict) -> pd.DataFrame:
+    """The filled `per_query` of `evaluate` as a table, its columns in `PER_QUERY_COLUMNS` order."""
+    return pd.DataFrame({name: columns[name] for name in PER_QUERY_COLUMNS if name in columns})
+
+
 def matching_device(device: torch.device, n_aerials: int, channels: int, l_A: int, l_B: int, n_t: int,
                     share: float = 0.5) -> torch.device:
     """`device`, or the CPU when the references' matching spectra would take more than `share` of the
@@ -94,14 +113,20 @@ def aerial_spectra_on(f_aerial: torch.Tensor, l_B: int, n_t: int, device: torch.
 
 
 def evaluate(config: dict, prepared: str | Path, setting: Setting, stage1: str | Path,
-             stage2: str | Path | None = None) -> pd.DataFrame:
-    """Result rows (see cbev.results) of the baseline and, with `stage2`, of C-BEV."""
+             stage2: str | Path | None = None, per_query: dict | None = None) -> pd.DataFrame:
+    """Result rows (see cbev.results) of the baseline and, with `stage2`, of C-BEV.
+
+    `per_query`, when given, is filled with one array per column of `PER_QUERY_COLUMNS` that applies
+    (ranks of the positive, pose errors), one entry per test query: the rows behind each average.
+    """
     device = resolve_device(config["device"])
     ecfg = config["eval"]
     seed = int(config["seed"])
     data = PreparedData.open(prepared)
     rows, refs, positives, headings = evaluation_set(data, setting, seed)
     n_refs = len(refs)
+    sink = {} if per_query is None else per_query
+    sink.update(query_columns(data, rows, refs, positives))
     convention = config["protocol"]["r1p_convention"]
     k1p = one_percent_k(n_refs, convention)
     out: list[dict] = []
@@ -123,7 +148,7 @@ def evaluate(config: dict, prepared: str | Path, setting: Setting, stage1: str |
             raise ValueError("a pose-only evaluation needs a stage-2 model")
         model2, f_aerial, f_bev, mask, match_device = _stage2_maps(stage2, data, setting, rows, refs, headings, device)
         _pose_rows(model2, data, rows, refs, positives, headings, f_aerial, f_bev, mask, add, chunk, match_device,
-                   pose_temperature(config))
+                   pose_temperature(config), sink)
         return _finish(out, config, source, _where(device, model2, f_aerial, match_device))
 
     model1 = load_model(stage1, device)
@@ -133,6 +158,7 @@ def evaluate(config: dict, prepared: str | Path, setting: Setting, stage1: str |
     k_max = min(max(list(ecfg["ks"]) + [ecfg["k"], k1p]), n_refs)
     cand, prior, ranks1 = retrieve(q_emb, r_emb, positives, k_max, progress=False)
     recalls("baseline", ranks1.numpy())
+    sink["rank_baseline"] = ranks1.numpy() + 1
     semi = None
     if setting.dataset == "vigor":
         ref_local = np.full(len(data.references), -1, dtype=np.int64)
@@ -164,6 +190,8 @@ def evaluate(config: dict, prepared: str | Path, setting: Setting, stage1: str |
             final = rerank_scores(prior[:, :kk], bev[:, :kk], use_prior, prior_temperature=t_prior)
             ranks = rerank_ranks(cand[:, :kk], final, torch.as_tensor(positives), ranks1).numpy()
             default = k == ecfg["k"]
+            if default:
+                sink["rank_cbev" if use_prior else "rank_cbev_noprior"] = ranks + 1
             if default and use_prior:
                 recalls("cbev", ranks)
                 if semi is not None:
@@ -175,7 +203,7 @@ def evaluate(config: dict, prepared: str | Path, setting: Setting, stage1: str |
                 recalls("cbev", ranks, "prior" if use_prior else "noprior")
     if setting.dataset == "vigor":
         _pose_rows(model2, data, rows, refs, positives, headings, f_aerial, f_bev, mask_dev, add, chunk,
-                   match_device, pose_temperature(config))
+                   match_device, pose_temperature(config), sink)
     if not setting.variant:
         _name_default_variants(out, config)
     return _finish(out, config, source, _where(device, model2, f_aerial, match_device))
@@ -211,7 +239,7 @@ def _name_default_variants(out: list[dict], config: dict) -> None:
 
 
 def _pose_rows(model, data, rows, refs, positives, headings, f_aerial, f_bev, mask, add, chunk,
-               device: torch.device, temperature: float) -> None:
+               device: torch.device, temperature: float, sink: dict) -> None:
     """Pose errors on matching pairs (query vs its positive), and those of a guess at the aerial centre;
     the matching runs on `device`, where `mask` is; the pose is read off at `temperature`."""
     l_A, stride = f_aerial.shape[-1], data.arrays["aerial_stage2"].shape[1] / f_aerial.shape[-1]
@@ -234,10 +262,12 @@ def _pose_rows(model, data, rows, refs, positives, headings, f_aerial, f_bev, ma
     for method, e in (("cbev", err), ("centre_guess", guess)):
         add(method, "mean_m", e.mean())
         add(method, "median_m", np.median(e))
+    sink.update(error_m_cbev=err, error_m_centre_guess=guess)
     if model.n_theta > 1:
         e = angle_errors(heading, headings)
         add("cbev", "mean_deg", e.mean())
         add("cbev", "median_deg", np.median(e))
+        sink["error_deg_cbev"] = e
 
 
 def _where(device: torch.device, model2=None, f_aerial: torch.Tensor | None = None,
