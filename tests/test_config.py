@@ -22,6 +22,10 @@ def test_shipped_configs_are_valid(overlay):
     ({"datasets": {"vigor": {"labels": "fixed"}}}, "datasets.vigor.labels", "is not one of"),
     ({"model": {"stage2": {"n_t": {"vigor": 20}}}}, "model.stage2.n_t.vigor", "l_A - l_B + 1"),
     ({"model": {"stage2": {"stride": 16}}}, "model.stage2.l_B.vigor", "exceeds l_A = 4"),
+    ({"synthetic": {"vigor": {"style_overrides": {"Boston": {}}}}}, "synthetic.vigor.style_overrides",
+     "is not one of"),
+    ({"synthetic": {"vigor": {"style_overrides": {"Chicago": {"street_tree_prob": "many"}}}}},
+     "synthetic.vigor.style_overrides.Chicago.street_tree_prob", "not of type"),
 ])
 def test_bad_config_names_the_key(overrides, key, words):
     with pytest.raises(ConfigError) as err:

@@ -447,3 +447,38 @@ def test_style_jitter_varies_the_cities_and_zero_changes_nothing(written, tmp_pa
     assert sum(varied.get(k) != ref[k] for k in tiles) == len(tiles)
     meta = json.loads((tmp_path / "varied" / "vigor" / "synthetic.json").read_text())
     assert {c["style"] for c in meta["cities"].values()} == {f"{n}-varied" for n in VIGOR_STYLES}
+
+
+SF_TREES = {"street_tree_spacing_m": 8, "street_tree_prob": 0.7, "park_tree_per_100m2": 1.2,
+            "canopy_radius_m": [2.5, 4.5], "canopy_top_m": [8, 14]}
+
+
+def test_style_overrides_change_the_named_city_alone(written, tmp_path):
+    from cbev.data.synthetic.styles import overridden
+
+    sf = overridden(VIGOR_STYLES["SanFrancisco"], SF_TREES, "k")
+    assert (sf.street_tree_prob, sf.canopy_radius_m, sf.street_tree_spacing_m) == (0.7, (2.5, 4.5), 8.0)
+    assert sf.roof_palette == VIGOR_STYLES["SanFrancisco"].roof_palette
+    write_vigor(tmp_path / "w", {**MICRO["vigor"], "style_overrides": {"SanFrancisco": SF_TREES}}, 0)
+    ref, new = _files(written / "vigor"), _files(tmp_path / "w" / "vigor")
+
+    def others(files: dict) -> dict:  # every file of another city (its images and split lists)
+        return {k: v for k, v in files.items() if "SanFrancisco" not in k.split("/") and k != "synthetic.json"}
+
+    assert others(ref) == others(new) and len(others(ref)) > len(ref) // 2
+    tiles = [k for k in ref if k.startswith("SanFrancisco/satellite/")]
+    assert tiles and all(new.get(k) not in (None, ref[k]) for k in tiles)  # same tiles, other trees
+
+
+@pytest.mark.parametrize("overrides, key", [
+    ({"SanFrancisco": {"street_trees": 0.7}}, "synthetic.vigor.style_overrides.SanFrancisco.street_trees"),
+    ({"SanFrancisco": {"canopy_radius_m": [2.5]}}, "synthetic.vigor.style_overrides.SanFrancisco.canopy_radius_m"),
+    ({"Chicago": {"centre_line": 1}}, "synthetic.vigor.style_overrides.Chicago.centre_line"),
+    ({"Chicago": {"roof_palette": [[0.5, 0.5]]}}, "synthetic.vigor.style_overrides.Chicago.roof_palette"),
+    ({"Boston": {"street_tree_prob": 0.7}}, "synthetic.vigor.style_overrides.Boston"),
+])
+def test_bad_style_overrides_name_their_key_and_write_nothing(tmp_path, overrides, key):
+    with pytest.raises(ConfigError) as err:
+        write_vigor(tmp_path, {**MICRO["vigor"], "style_overrides": overrides}, 0)
+    assert err.value.key == key
+    assert not (tmp_path / "vigor").exists()

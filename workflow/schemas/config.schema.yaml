@@ -154,6 +154,13 @@ properties:
             maximum: 0.9
             default: 0
             description: "vary each city's style by this strength (palettes, surfaces, grid angle, blocks, heights; 0: the hand-set styles); meant for the pretraining world (pretrain.vigor)"
+          style_overrides:
+            type: object
+            propertyNames: {enum: [Chicago, NewYork, SanFrancisco, Seattle]}
+            additionalProperties:
+              type: object
+              additionalProperties: {type: [number, boolean, array]}
+            description: "per city, style parameters (fields of cbev/data/synthetic/styles.py's Style, e.g. street_tree_prob) that replace the hand-set ones; ranges as [min, max], colours as [r, g, b] in 0-1"
           districts:
             type: object
             additionalProperties: false

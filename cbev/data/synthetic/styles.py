@@ -8,6 +8,7 @@ real datasets). Colours are linear RGB albedos in [0, 1].
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -154,6 +155,50 @@ _SUBURB = Style(
     paved_rgb=(0.46, 0.45, 0.43), window_rgb=(0.12, 0.14, 0.17), marking_rgb=(0.90, 0.85, 0.40),
     centre_line=True,
 )
+
+
+def overridden(style: Style, overrides: dict, key: str) -> Style:
+    """`style` with the fields named in `overrides` replaced (lists become tuples, as the hand-set values);
+    an unknown field or a value of another shape is a ConfigError naming `key`.<field>."""
+    from cbev.errors import ConfigError
+
+    names = {f.name for f in dataclasses.fields(Style)} - {"name"}
+    changes = {}
+    for name, value in overrides.items():
+        if name not in names:
+            raise ConfigError(f"no style parameter {name!r} (see the fields of Style in cbev/data/synthetic/"
+                              f"styles.py)", key=f"{key}.{name}")
+        like = getattr(style, name)
+        shaped = _shaped(value, like)
+        if shaped is None:
+            raise ConfigError(f"{name} must be shaped like {_plain(like)!r}, not {value!r}", key=f"{key}.{name}")
+        changes[name] = shaped
+    return replace(style, **changes)
+
+
+def _number(value) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def _shaped(value, like):
+    """`value` in the form of the hand-set `like` (bool, number, fixed-length range or colour, or a palette
+    of colours of any length), or None when it does not have that shape."""
+    if isinstance(like, bool):
+        return value if isinstance(value, bool) else None
+    if _number(like):
+        return type(like)(value) if _number(value) else None
+    if not isinstance(value, (list, tuple)) or not value:
+        return None
+    if isinstance(like[0], tuple):  # a palette: any number of colours
+        colours = [_shaped(v, like[0]) for v in value]
+        return None if any(c is None for c in colours) else tuple(colours)
+    if len(value) != len(like) or not all(_number(v) for v in value):
+        return None
+    return tuple(float(v) for v in value)
+
+
+def _plain(value):
+    return [_plain(v) for v in value] if isinstance(value, tuple) else value
 
 
 def _jitter_rgb(rng: np.random.Generator, rgb: RGB, amount: float) -> RGB:

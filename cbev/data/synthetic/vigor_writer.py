@@ -31,7 +31,7 @@ from cbev.data.synthetic.city import (DATASET_CODES, IDS, PANO, PLACE, SPLIT, ST
 from cbev.data.synthetic.georef import Frame, coord
 from cbev.data.synthetic.panorama import MAX_RANGE_M, PanoramaSpec
 from cbev.data.synthetic.districts import composite, district_map
-from cbev.data.synthetic.styles import VIGOR_STYLES, district_style, varied_style
+from cbev.data.synthetic.styles import VIGOR_STYLES, district_style, overridden, varied_style
 from cbev.data.synthetic.world import generate_world
 from cbev.errors import ConfigError
 from cbev.io import atomic_folder
@@ -82,6 +82,11 @@ def _check(cfg: dict) -> None:
     h, w = cfg["pano_size"]
     if w != 2 * h:
         raise ConfigError("VIGOR panoramas are 2:1 (width = 2 x height)", key="synthetic.vigor.pano_size")
+    for name, changes in (cfg.get("style_overrides") or {}).items():  # before anything is written
+        if name not in VIGOR_STYLES:
+            raise ConfigError(f"no VIGOR city {name!r} (one of {sorted(VIGOR_STYLES)})",
+                              key=f"synthetic.vigor.style_overrides.{name}")
+        overridden(VIGOR_STYLES[name], changes, f"synthetic.vigor.style_overrides.{name}")
 
 
 def _place_panoramas(allowed: np.ndarray, margin: int, tiles: int, per_region: int,
@@ -136,19 +141,22 @@ def write_vigor(out_dir: str | Path, cfg: dict, seed: int) -> Path:
         for place, (name, lat, lon) in enumerate(CITIES):
             meta["cities"][name] = _write_city(root, name, lat, lon, place, tiles, per_region, aerial_px,
                                                spec, seed, float(cfg.get("style_jitter", 0.0)),
-                                               cfg.get("districts"))
+                                               cfg.get("districts"), cfg.get("style_overrides"))
         (root / "synthetic.json").write_text(json.dumps(meta, indent=1, sort_keys=True) + "\n")
     return target
 
 
 def vigor_city(place: int, tiles_per_side: int, seed: int, style_jitter: float = 0.0,
-               districts: dict | None = None) -> tuple[City, int]:
+               districts: dict | None = None, style_overrides: dict | None = None) -> tuple[City, int]:
     """The world and mosaic of VIGOR city number `place` (index into CITIES) and its margin in cells;
+    `style_overrides` (synthetic.vigor.style_overrides) replaces style parameters of the cities it names;
     `style_jitter` > 0 varies the city's style (synthetic.vigor.style_jitter, see `varied_style`);
     `districts` (synthetic.vigor.districts) makes the cities it names of districts of many structures."""
     name, lat, lon = CITIES[place]
     frame, margin = city_frame(lat, lon, tiles_per_side)
     style = VIGOR_STYLES[name]
+    if style_overrides and name in style_overrides:  # no draw: every other city and draw is unchanged
+        style = overridden(style, style_overrides[name], f"synthetic.vigor.style_overrides.{name}")
     if style_jitter > 0:  # its own seed stream: without it every other draw is unchanged
         style = varied_style(style, rng_for(seed, "vigor", place, STYLE), style_jitter)
     world = None
@@ -165,8 +173,8 @@ def vigor_city(place: int, tiles_per_side: int, seed: int, style_jitter: float =
 
 def _write_city(root: Path, name: str, lat: float, lon: float, place: int, tiles: int, per_region: int,
                 aerial_px: int, spec: PanoramaSpec, seed: int, style_jitter: float = 0.0,
-                districts: dict | None = None) -> dict:
-    city, margin = vigor_city(place, tiles, seed, style_jitter, districts)
+                districts: dict | None = None, style_overrides: dict | None = None) -> dict:
+    city, margin = vigor_city(place, tiles, seed, style_jitter, districts, style_overrides)
     frame = city.frame
 
     # Aerial tiles; the satellite list runs south to north, west to east, as the real lists do.
