@@ -458,6 +458,7 @@ def test_style_overrides_change_the_named_city_alone(written, tmp_path):
 
     sf = overridden(VIGOR_STYLES["SanFrancisco"], SF_TREES, "k")
     assert (sf.street_tree_prob, sf.canopy_radius_m, sf.street_tree_spacing_m) == (0.7, (2.5, 4.5), 8.0)
+    assert type(sf.street_tree_spacing_m) is float and type(sf.canopy_top_m[0]) is float  # as hand-set
     assert sf.roof_palette == VIGOR_STYLES["SanFrancisco"].roof_palette
     write_vigor(tmp_path / "w", {**MICRO["vigor"], "style_overrides": {"SanFrancisco": SF_TREES}}, 0)
     ref, new = _files(written / "vigor"), _files(tmp_path / "w" / "vigor")
@@ -476,8 +477,17 @@ def test_style_overrides_change_the_named_city_alone(written, tmp_path):
     ({"Chicago": {"centre_line": 1}}, "synthetic.vigor.style_overrides.Chicago.centre_line"),
     ({"Chicago": {"roof_palette": [[0.5, 0.5]]}}, "synthetic.vigor.style_overrides.Chicago.roof_palette"),
     ({"Boston": {"street_tree_prob": 0.7}}, "synthetic.vigor.style_overrides.Boston"),
+    ({"Seattle": {"lot_m": [24, 12]}}, "synthetic.vigor.style_overrides.Seattle.lot_m"),
+    ({"Seattle": {"street_tree_prob": 1.5}}, "synthetic.vigor.style_overrides.Seattle.street_tree_prob"),
+    ({"Seattle": {"road_m": [-1, 9]}}, "synthetic.vigor.style_overrides.Seattle.road_m"),
 ])
-def test_bad_style_overrides_name_their_key_and_write_nothing(tmp_path, overrides, key):
+def test_bad_style_overrides_name_their_key_before_any_city_is_built(tmp_path, overrides, key, monkeypatch):
+    from cbev.data.synthetic import vigor_writer
+
+    def no_city(*args, **kwargs):
+        raise AssertionError("a city was built before the overrides were checked")
+
+    monkeypatch.setattr(vigor_writer, "vigor_city", no_city)
     with pytest.raises(ConfigError) as err:
         write_vigor(tmp_path, {**MICRO["vigor"], "style_overrides": overrides}, 0)
     assert err.value.key == key

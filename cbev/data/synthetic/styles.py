@@ -172,8 +172,30 @@ def overridden(style: Style, overrides: dict, key: str) -> Style:
         shaped = _shaped(value, like)
         if shaped is None:
             raise ConfigError(f"{name} must be shaped like {_plain(like)!r}, not {value!r}", key=f"{key}.{name}")
+        problem = _out_of_range(name, shaped)
+        if problem:
+            raise ConfigError(f"{name} {problem}, not {value!r}", key=f"{key}.{name}")
         changes[name] = shaped
     return replace(style, **changes)
+
+
+def _out_of_range(name: str, value) -> str | None:
+    """What is wrong with a shaped value of field `name`, or None: numbers finite and >= 0 (a grid angle
+    any finite value), shares and colours within 0-1, ranges ordered."""
+    if isinstance(value, bool):
+        return None
+    flat = np.ravel(np.asarray(value, dtype=np.float64))
+    if not np.isfinite(flat).all():
+        return "must be finite"
+    if name == "grid_angle_deg":
+        return None
+    if (flat < 0).any():
+        return "must be >= 0"
+    if (name.endswith(("_frac", "_prob", "_rgb", "_palette"))) and (flat > 1).any():
+        return "must lie within 0-1"
+    if name.endswith("_m") and isinstance(value, tuple) and value[0] > value[1]:
+        return "must be a range [min, max] with min <= max"
+    return None
 
 
 def _number(value) -> bool:
@@ -186,7 +208,7 @@ def _shaped(value, like):
     if isinstance(like, bool):
         return value if isinstance(value, bool) else None
     if _number(like):
-        return type(like)(value) if _number(value) else None
+        return float(value) if _number(value) else None
     if not isinstance(value, (list, tuple)) or not value:
         return None
     if isinstance(like[0], tuple):  # a palette: any number of colours
