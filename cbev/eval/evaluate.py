@@ -239,9 +239,11 @@ def _name_default_variants(out: list[dict], config: dict) -> None:
 
 
 def _pose_rows(model, data, rows, refs, positives, headings, f_aerial, f_bev, mask, add, chunk,
-               device: torch.device, temperature: float, sink: dict) -> None:
+               device: torch.device, temperature: float, sink: dict | None = None) -> None:
     """Pose errors on matching pairs (query vs its positive), and those of a guess at the aerial centre;
-    the matching runs on `device`, where `mask` is; the pose is read off at `temperature`."""
+    the matching runs on `device`, where `mask` is; the pose is read off at `temperature`; `sink`, when
+    given, receives the per-query errors."""
+    sink = {} if sink is None else sink
     l_A, stride = f_aerial.shape[-1], data.arrays["aerial_stage2"].shape[1] / f_aerial.shape[-1]
     preds = []
     for start in range(0, len(rows), chunk):
