@@ -364,6 +364,19 @@ def test_bad_config_is_refused_by_check_config(name, tmp_path, run_cbev):
     assert words in error
 
 
+BAD_STYLE = ("synthetic:\n  vigor:\n    style_overrides:\n      Chicago: {tree_prob: 0.5}\n",
+             "[synthetic.vigor.style_overrides.Chicago.tree_prob]: no style parameter 'tree_prob'")
+
+
+def test_bad_style_override_is_refused_by_check_config(tmp_path, run_cbev):
+    """The synthetic world's own checks (cbev/data/synthetic) run before any city is built."""
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(BAD_STYLE[0])
+    proc = run_cbev("check-config", "--config", bad, cwd=tmp_path)
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    assert BAD_STYLE[1] in proc.stderr.strip().splitlines()[-1], proc.stderr
+
+
 def test_unparsable_config_names_file_and_line(tmp_path, run_cbev):
     bad = tmp_path / "bad.yaml"
     bad.write_text("seed: 0\ntrain:\n  stage1: {epochs: [1, 2}\n")
@@ -394,6 +407,15 @@ def test_bad_config_fails_the_dry_run(name, shown, tmp_path):
     output = proc.stdout + proc.stderr
     assert proc.returncode != 0, output
     assert shown in output and words in output, output
+
+
+def test_bad_style_override_fails_the_dry_run(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(BAD_STYLE[0])
+    proc = _dry_run("--configfile", str(bad))
+    output = proc.stdout + proc.stderr
+    assert proc.returncode != 0, output
+    assert BAD_STYLE[1] in output, output
 
 
 def test_missing_dataset_root_fails_the_dry_run(tmp_path):

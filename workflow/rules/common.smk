@@ -11,6 +11,7 @@ from cbev.config import check_consistency, deep_merge, SCHEMA_PATH
 from cbev.data.layout import check_roots
 from cbev.data.prepare import AERIAL_ARRAYS, ARRAY_NAMES
 from cbev.data.registry import names as dataset_names
+from cbev.data.synthetic import check_vigor_options
 from cbev.models.weights import weights_file
 from cbev.report.table_specs import TABLES
 from cbev.experiments import (
@@ -29,6 +30,7 @@ from cbev.experiments import (
 validate(config, schema=str(SCHEMA_PATH))
 check_consistency(config, source="config")
 check_roots(config)  # a dataset layout error surfaces in a dry run, before any job
+check_vigor_options(config["synthetic"]["vigor"])  # so does a bad synthetic world option
 
 DATA = config["data_dir"]
 PREPARED = f"{DATA}/prepared"

@@ -3,7 +3,8 @@ panoramas, written in the real on-disk formats of VIGOR, CVUSA and CVACT.
 
 Public entry points: `generate_all(out_dir, cfg, seed)` writes out_dir/{vigor,cvusa,cvact};
 `write_vigor`, `write_cvusa`, `write_cvact` write one of them (into out_dir/<name>), and
-`write_sample_figure` draws aerial + panorama pairs of a written dataset. `cfg` is the
+`write_sample_figure` draws aerial + panorama pairs of a written dataset; `check_vigor_options`
+checks synthetic.vigor before anything is built (the workflow's dry run and `cbev check-config`). `cfg` is the
 `synthetic` section of the configuration; `DEFAULTS` mirrors config/config.yaml.
 """
 from __future__ import annotations
@@ -12,11 +13,14 @@ from pathlib import Path
 
 from cbev.data.synthetic.cvact_writer import write_cvact
 from cbev.data.synthetic.cvusa_writer import write_cvusa
-from cbev.data.synthetic.vigor_writer import write_vigor
+from cbev.data.synthetic.vigor_writer import check_vigor_options, write_vigor
 
 DEFAULTS: dict = {
     "seed": 0,
-    "vigor": {"tiles_per_side": 16, "panos_per_region": 12, "aerial_px": 128, "pano_size": [128, 256]},
+    "vigor": {"tiles_per_side": 16, "panos_per_region": 12, "aerial_px": 128, "pano_size": [128, 256],
+              "style_overrides": {"SanFrancisco": {
+                  "street_tree_spacing_m": 8.0, "street_tree_prob": 0.7, "park_tree_per_100m2": 1.2,
+                  "canopy_radius_m": [2.5, 4.5], "canopy_top_m": [8.0, 14.0]}}},
     "cvusa": {"n_train": 2400, "n_test": 200, "aerial_px": 128, "pano_size": [64, 352]},
     "cvact": {"n_train": 2400, "n_val": 200, "n_test": 300, "aerial_px": 128, "pano_size": [128, 256]},
 }
@@ -37,4 +41,5 @@ def write_sample_figure(*args, **kwargs):
     return _write(*args, **kwargs)
 
 
-__all__ = ["DEFAULTS", "generate_all", "write_vigor", "write_cvusa", "write_cvact", "write_sample_figure"]
+__all__ = ["DEFAULTS", "check_vigor_options", "generate_all", "write_vigor", "write_cvusa", "write_cvact",
+           "write_sample_figure"]

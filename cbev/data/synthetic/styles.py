@@ -8,8 +8,7 @@ real datasets). Colours are linear RGB albedos in [0, 1].
 """
 from __future__ import annotations
 
-import dataclasses
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
@@ -162,7 +161,7 @@ def overridden(style: Style, overrides: dict, key: str) -> Style:
     an unknown field or a value of another shape is a ConfigError naming `key`.<field>."""
     from cbev.errors import ConfigError
 
-    names = {f.name for f in dataclasses.fields(Style)} - {"name"}
+    names = {f.name for f in fields(Style)} - {"name"}
     changes = {}
     for name, value in overrides.items():
         if name not in names:

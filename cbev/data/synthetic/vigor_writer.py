@@ -74,7 +74,8 @@ def tile_name(frame: Frame, a: int, b: int, margin: int) -> str:
     return f"satellite_{coord(lat)}_{coord(lon)}.png"
 
 
-def _check(cfg: dict) -> None:
+def check_vigor_options(cfg: dict) -> None:
+    """Raise ConfigError naming the key of a bad synthetic.vigor option (cheap: nothing is built)."""
     t = cfg["tiles_per_side"]
     if t < 3:
         raise ConfigError("need at least 3 tiles per side (panoramas stand in interior tiles only)",
@@ -132,7 +133,7 @@ def write_vigor(out_dir: str | Path, cfg: dict, seed: int) -> Path:
     `cfg` is the `synthetic` config section (its `vigor` part is used) or the `vigor` part itself.
     """
     cfg = cfg.get("vigor", cfg)
-    _check(cfg)
+    check_vigor_options(cfg)
     tiles, per_region, aerial_px = cfg["tiles_per_side"], cfg["panos_per_region"], cfg["aerial_px"]
     spec = PanoramaSpec.full(*cfg["pano_size"])
     target = Path(out_dir) / "vigor"
