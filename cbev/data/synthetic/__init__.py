@@ -9,11 +9,14 @@ checks synthetic.vigor before anything is built (the workflow's dry run and `cbe
 """
 from __future__ import annotations
 
+import importlib
 from pathlib import Path
 
-from cbev.data.synthetic.cvact_writer import write_cvact
-from cbev.data.synthetic.cvusa_writer import write_cvusa
-from cbev.data.synthetic.vigor_writer import check_vigor_options, write_vigor
+from cbev.data.synthetic.options import check_vigor_options
+
+# The writers (and the renderer's scipy) load on first use: the workflow imports this package for
+# `check_vigor_options` each time it is parsed.
+_WRITERS = {"write_cvact": "cvact_writer", "write_cvusa": "cvusa_writer", "write_vigor": "vigor_writer"}
 
 DEFAULTS: dict = {
     "seed": 0,
@@ -39,6 +42,12 @@ def write_sample_figure(*args, **kwargs):
     from cbev.data.synthetic.sample_figure import write_sample_figure as _write
 
     return _write(*args, **kwargs)
+
+
+def __getattr__(name: str):
+    if name in _WRITERS:
+        return getattr(importlib.import_module(f"cbev.data.synthetic.{_WRITERS[name]}"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 __all__ = ["DEFAULTS", "check_vigor_options", "generate_all", "write_vigor", "write_cvusa", "write_cvact",

@@ -29,11 +29,11 @@ from cbev.data.synthetic.aerial import crop_tile
 from cbev.data.synthetic.city import (DATASET_CODES, IDS, PANO, PLACE, SPLIT, STYLE, City, build_city, camera_cells,
                                      rng_for, street_view)
 from cbev.data.synthetic.georef import Frame, coord
+from cbev.data.synthetic.options import check_vigor_options
 from cbev.data.synthetic.panorama import MAX_RANGE_M, PanoramaSpec
 from cbev.data.synthetic.districts import composite, district_map
 from cbev.data.synthetic.styles import VIGOR_STYLES, district_style, overridden, varied_style
 from cbev.data.synthetic.world import generate_world
-from cbev.errors import ConfigError
 from cbev.io import atomic_folder
 
 # City centres (lat, lon): Chicago Loop, Midtown Manhattan, San Francisco Civic Center, Seattle downtown.
@@ -72,22 +72,6 @@ def tile_name(frame: Frame, a: int, b: int, margin: int) -> str:
     r, c = tile_centre_cells(a, b, margin)
     lat, lon = frame.latlon(r, c)
     return f"satellite_{coord(lat)}_{coord(lon)}.png"
-
-
-def check_vigor_options(cfg: dict) -> None:
-    """Raise ConfigError naming the key of a bad synthetic.vigor option (cheap: nothing is built)."""
-    t = cfg["tiles_per_side"]
-    if t < 3:
-        raise ConfigError("need at least 3 tiles per side (panoramas stand in interior tiles only)",
-                          key="synthetic.vigor.tiles_per_side")
-    h, w = cfg["pano_size"]
-    if w != 2 * h:
-        raise ConfigError("VIGOR panoramas are 2:1 (width = 2 x height)", key="synthetic.vigor.pano_size")
-    for name, changes in (cfg.get("style_overrides") or {}).items():  # before anything is written
-        if name not in VIGOR_STYLES:
-            raise ConfigError(f"no VIGOR city {name!r} (one of {sorted(VIGOR_STYLES)})",
-                              key=f"synthetic.vigor.style_overrides.{name}")
-        overridden(VIGOR_STYLES[name], changes, f"synthetic.vigor.style_overrides.{name}")
 
 
 def _place_panoramas(allowed: np.ndarray, margin: int, tiles: int, per_region: int,
