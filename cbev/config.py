@@ -153,20 +153,32 @@ def config_hash(section: Any) -> str:
     return hashlib.sha256(blob.encode()).hexdigest()[:12]
 
 
-def per_dataset(value: Any, dataset: str, default: Any) -> Any:
-    """A `train.stageN` value: one for all datasets, or a map with one per dataset (`default` for a prepared
-    folder named after none of them)."""
-    return value.get(dataset, default) if isinstance(value, dict) else value
+def per_dataset(value: Any, dataset: str, default: Any, benchmark: str | None = None) -> Any:
+    """A value set once for all datasets, or a map with one per dataset (`default` for a prepared folder
+    named after none of them); a map's `<dataset>-<benchmark>` key (`vigor-cross`) overrides its dataset's."""
+    if not isinstance(value, dict):
+        return value
+    if benchmark is not None and f"{dataset}-{benchmark}" in value:
+        return value[f"{dataset}-{benchmark}"]
+    return value.get(dataset, default)
 
 
-def stage_epochs(stage_cfg: dict, dataset: str, from_known: bool = False) -> int:
+def pretrained_stages(pretrain: dict, dataset: str, benchmark: str | None = None) -> list[str]:
+    """The stages whose trainings on `dataset` (and `benchmark`) start from a pretraining model
+    (`pretrain.stages`, see `per_dataset`); none where pretraining is off."""
+    if not pretrain["enabled"]:
+        return []
+    return list(per_dataset(pretrain["stages"], dataset, [], benchmark))
+
+
+def stage_epochs(stage_cfg: dict, dataset: str, from_known: bool = False, benchmark: str | None = None) -> int:
     """`train.stageN.epochs` for `dataset` (a folder named after no dataset gets the largest count);
     `unknown_epochs` instead, where set, for an unknown-orientation training that starts from its
     known-orientation twin (`from_known`)."""
     value = stage_cfg["epochs"]
     if from_known and stage_cfg.get("unknown_epochs") is not None:
         value = stage_cfg["unknown_epochs"]
-    return int(per_dataset(value, dataset, max(value.values()) if isinstance(value, dict) else value))
+    return int(per_dataset(value, dataset, max(value.values()) if isinstance(value, dict) else value, benchmark))
 
 
 def prior_temperature(config: dict, stage1_model: str | Path | None = None) -> float:

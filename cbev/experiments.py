@@ -58,7 +58,8 @@ def chain_epochs(config: dict, train: str, orientation: str, stage: str, variant
 
     def longest(job: tuple[str, str, str, str]) -> int:
         from_known = job[1] == "unknown" and bool(config["train"]["init_unknown_from_known"])
-        own = stage_epochs(config["train"][job[2]], split_setting(job[0])[0], from_known)
+        dataset, benchmark = split_setting(job[0])
+        own = stage_epochs(config["train"][job[2]], dataset, from_known, benchmark)
         return own + max((longest(nxt) for nxt in _waits_for(config, job, rows)), default=0)
 
     return longest((train, orientation, stage, variant))

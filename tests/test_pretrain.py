@@ -4,6 +4,7 @@ from __future__ import annotations
 import re
 
 import pytest
+import yaml
 import torch
 from test_workflow import _snakemake
 
@@ -86,6 +87,31 @@ def test_pretrain_stages_chooses_which_stage_starts_from_a_pretraining_model(tmp
     assert all(("--pretrained-model results/pretrain/stage2/model.pt" in c) == (" train stage2 " in c)
                for c in known)
     assert any(" train stage1 " in c for c in known) and "results/pretrain/stage1" not in "".join(commands)
+
+
+def test_pretrain_stages_per_dataset(tmp_path):
+    per = tmp_path / "per.yaml"
+    per.write_text("pretrain: {stages: {vigor: [stage1, stage2], vigor-cross: [stage2], cvusa: [stage2], "
+                   "cvact: []}}\n")
+    commands = [c for c in _plan("--configfile", str(per)).split("\n\n") if " -m cbev train " in c]
+    known = [c for c in commands if "--orientation known" in c and "--out results/models/" in c]
+    wanted = {"vigor-same": {"stage1", "stage2"}, "vigor-cross": {"stage2"}, "cvusa-main": {"stage2"},
+              "cvact-val": set()}
+    for command in known:
+        setting = re.search(r"--out results/models/([\w-]+)/", command).group(1)
+        stage = re.search(r" -m cbev train (stage\d)", command).group(1)
+        assert ("--pretrained-model" in command) == (stage in wanted[setting]), command[:200]
+        if stage in wanted[setting]:
+            assert f"--pretrained-model results/pretrain/{stage}/model.pt" in command
+    assert {re.search(r"--out results/models/([\w-]+)/", c).group(1) for c in known} == set(wanted)
+
+
+@pytest.mark.parametrize("stages", ["[]", "{vigor: [stage1], mars: [stage2]}",
+                                    "{vigor: [stage3], cvusa: [], cvact: []}"])
+def test_pretrain_stages_that_are_not_stages_are_an_error(stages):
+    with pytest.raises(ConfigError) as err:
+        load_config(overrides={"pretrain": {"stages": yaml.safe_load(stages)}})
+    assert err.value.key == "pretrain.stages"
 
 
 def test_without_pretraining_no_training_waits_for_it(tmp_path):

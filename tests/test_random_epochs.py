@@ -46,6 +46,21 @@ def test_epochs_can_differ_per_dataset(training_world, tmp_path):
         load_config(overrides={"train": {"stage1": {"epochs": {"kitti": 3}}}})  # no such dataset
 
 
+def test_a_benchmark_key_overrides_its_dataset(training_world, tmp_path):
+    """`vigor-same` / `vigor-cross` in a per-dataset map set that benchmark's value (VIGOR has two)."""
+    epochs = {"vigor": 3, "vigor-same": 2, "cvusa": 4, "cvact": 4}
+    overlay = json.loads(json.dumps(training_world.overlay))
+    overlay["train"]["stage1"] = {**overlay["train"]["stage1"], "epochs": epochs}
+    config = load_config([SMOKE_CONFIG], overrides=overlay)
+    trainer.train("stage1", config, training_world.prepared, "same", "known", tmp_path / "run")
+    assert len((tmp_path / "run" / "log.csv").read_text().splitlines()) == 1 + 2
+    assert stage_epochs({"epochs": epochs}, "vigor", benchmark="cross") == 3
+    assert stage_epochs({"epochs": epochs}, "vigor") == 3
+    assert stage_epochs({"epochs": epochs}, "cvusa", benchmark="main") == 4
+    with pytest.raises(ConfigError, match="epochs"):
+        load_config(overrides={"train": {"stage1": {"epochs": {"cvusa-main": 3}}}})  # only VIGOR's benchmarks
+
+
 def test_unknown_orientation_from_its_known_twin_runs_unknown_epochs(training_world, tmp_path):
     """`unknown_epochs` counts the epochs of an unknown-orientation training that starts from a known model;
     one that starts from nothing keeps `epochs`."""

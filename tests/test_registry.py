@@ -34,9 +34,9 @@ def _per_dataset_maps(node, path=""):
 
 def test_every_per_dataset_map_of_the_schema_names_every_registered_dataset():
     maps = list(_per_dataset_maps(load_schema()))
-    # l_B, n_t, epochs and rotate_augmentation use the two $defs
+    # l_B and n_t use per_dataset_int; the training's per-dataset values the per_setting $defs
     assert {p for p, _ in maps} >= {"properties.datasets", "properties.synthetic", "$defs.per_dataset_int",
-                                    "$defs.per_dataset_bool"}
+                                    "$defs.per_setting_int", "$defs.per_setting_bool"}
     for path, keys in maps:
         assert set(registry.names()) <= keys, f"schema {path} lacks {set(registry.names()) - keys}"
 

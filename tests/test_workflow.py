@@ -276,7 +276,8 @@ def test_trainings_heading_the_longest_chains_come_first():
     def longest(model: str) -> int:
         train, orientation, stage = re.search(r"models/([\w-]+)/(\w+)/(stage\d)/", model).groups()
         from_known = orientation == "unknown" and config["train"]["init_unknown_from_known"]
-        own = stage_epochs(config["train"][stage], train.split("-")[0], from_known)
+        dataset, benchmark = train.split("-", 1)
+        own = stage_epochs(config["train"][stage], dataset, from_known, benchmark)
         after = [m for m, other in trains.items() if model in other["input"].split(", ")]
         return own + max((longest(m) for m in after), default=0)
 

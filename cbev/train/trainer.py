@@ -68,9 +68,9 @@ def _stage_keys(stage: str) -> Iterator[None]:
         raise ConfigError(exc.message, key=f"train.{stage}.{exc.key}" if exc.key else None) from None
 
 
-def rotate_augmentation(stage_cfg: dict, dataset: str) -> bool:
+def rotate_augmentation(stage_cfg: dict, dataset: str, benchmark: str | None = None) -> bool:
     """`train.stageN.rotate_augmentation` for `dataset` (a folder named after no dataset rotates, as the paper)."""
-    return bool(per_dataset(stage_cfg.get("rotate_augmentation", True), dataset, True))
+    return bool(per_dataset(stage_cfg.get("rotate_augmentation", True), dataset, True, benchmark))
 
 
 def _collate(items: list[dict]) -> dict:
@@ -133,13 +133,15 @@ def train(stage: str, config: dict, prepared: str | Path, benchmark: str, orient
     out_dir = Path(out_dir)
     data = PreparedData.open(prepared)
     dataset_name = Path(prepared).name
-    n_epochs = stage_epochs(tcfg, dataset_name, from_known=orientation == "unknown" and init_model is not None)
+    n_epochs = stage_epochs(tcfg, dataset_name, from_known=orientation == "unknown" and init_model is not None,
+                            benchmark=benchmark)
     rows = data.split_rows(benchmark, "train")
     aerial_array = aerial_array or ("aerial_stage1" if stage == "stage1" else "aerial_stage2")
     train_set = PairDataset(data, rows, aerial_array, orientation, augment=True,
                             flip=(stage == "stage1"), seed=seed, colour_jitter=tcfg.get("colour_jitter", 0.0),
-                            rotate=rotate_augmentation(tcfg, dataset_name),
-                            shift=float(per_dataset(tcfg.get("shift_augmentation", 0.0), dataset_name, 0.0)))
+                            rotate=rotate_augmentation(tcfg, dataset_name, benchmark),
+                            shift=float(per_dataset(tcfg.get("shift_augmentation", 0.0), dataset_name, 0.0,
+                                                    benchmark)))
     queries = data.queries.iloc[rows]
     # Stage 2 fills each batch with the hardest neighbours of a single query (the paper's wording);
     # stage 1 mixes nearest and drawn neighbours of several seeds (the sampler's defaults).

@@ -7,7 +7,7 @@ from snakemake.utils import validate
 
 from pathlib import Path
 
-from cbev.config import check_consistency, deep_merge, SCHEMA_PATH
+from cbev.config import check_consistency, deep_merge, pretrained_stages, SCHEMA_PATH
 from cbev.data.layout import check_roots
 from cbev.data.prepare import AERIAL_ARRAYS, ARRAY_NAMES
 from cbev.data.registry import names as dataset_names
@@ -177,8 +177,8 @@ def backbone_weights(wildcards):
 
 def pretrained_model(wildcards):
     """Trainings that start neither from a twin nor from timm's weights start from the pretraining model."""
-    pre = config["pretrain"]
-    if not pre["enabled"] or wildcards.stage not in pre["stages"] or init_model(wildcards):
+    stages = pretrained_stages(config["pretrain"], *split_setting(wildcards.train))
+    if wildcards.stage not in stages or init_model(wildcards):
         return []
     return f"results/pretrain/{wildcards.stage}/model.pt"
 

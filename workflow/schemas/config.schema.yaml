@@ -30,7 +30,21 @@ $defs:
       vigor: {$ref: "#/$defs/posint"}
       cvusa: {$ref: "#/$defs/posint"}
       cvact: {$ref: "#/$defs/posint"}
-  per_dataset_bool:
+  per_setting_int:
+    type: object
+    additionalProperties: false
+    required: [vigor, cvusa, cvact]
+    properties:
+      vigor: {$ref: "#/$defs/posint"}
+      cvusa: {$ref: "#/$defs/posint"}
+      cvact: {$ref: "#/$defs/posint"}
+      vigor-same: {$ref: "#/$defs/posint"}
+      vigor-cross: {$ref: "#/$defs/posint"}
+  stage_list:
+    type: array
+    items: {type: string, enum: [stage1, stage2]}
+    uniqueItems: true
+  per_setting_bool:
     type: object
     additionalProperties: false
     required: [vigor, cvusa, cvact]
@@ -38,8 +52,10 @@ $defs:
       vigor: {type: boolean}
       cvusa: {type: boolean}
       cvact: {type: boolean}
+      vigor-same: {type: boolean}
+      vigor-cross: {type: boolean}
   fraction: {type: number, minimum: 0, maximum: 1}
-  per_dataset_fraction:
+  per_setting_fraction:
     type: object
     additionalProperties: false
     required: [vigor, cvusa, cvact]
@@ -47,6 +63,8 @@ $defs:
       vigor: {$ref: "#/$defs/fraction"}
       cvusa: {$ref: "#/$defs/fraction"}
       cvact: {$ref: "#/$defs/fraction"}
+      vigor-same: {$ref: "#/$defs/fraction"}
+      vigor-cross: {$ref: "#/$defs/fraction"}
   train_stage:
     type: object
     additionalProperties: false
@@ -54,17 +72,17 @@ $defs:
                min_distance_m, checkpoint_every]
     properties:
       epochs:
-        description: "training epochs: one count, or one per dataset"
+        description: "training epochs: one count, or one per dataset (a vigor-same / vigor-cross key overrides vigor for that benchmark)"
         oneOf:
           - {$ref: "#/$defs/posint"}
-          - {$ref: "#/$defs/per_dataset_int"}
+          - {$ref: "#/$defs/per_setting_int"}
       unknown_epochs:
         default: null
-        description: "epochs of an unknown-orientation training that starts from its known-orientation twin (train.init_unknown_from_known): one count, or one per dataset; null: epochs"
+        description: "epochs of an unknown-orientation training that starts from its known-orientation twin (train.init_unknown_from_known): one count, or one per dataset (vigor-same / vigor-cross keys override vigor); null: epochs"
         oneOf:
           - {type: "null"}
           - {$ref: "#/$defs/posint"}
-          - {$ref: "#/$defs/per_dataset_int"}
+          - {$ref: "#/$defs/per_setting_int"}
       batch_size: {type: integer, minimum: 2, description: "pairs per batch (the global batch under torchrun)"}
       lr: {type: number, exclusiveMinimum: 0, description: "AdamW's peak learning rate (cosine decay after the warm-up)"}
       weight_decay: {type: number, minimum: 0, description: "AdamW's weight decay"}
@@ -77,16 +95,16 @@ $defs:
       random_epochs: {type: integer, minimum: 0, default: 0, description: "epochs of random batches before hard-negative mining starts"}
       rotate_augmentation:
         default: true
-        description: "rotate both views of a training pair by a random multiple of 90 deg (stage 1 also flips them), as the paper does; false: north-up pairs (an unknown-orientation panorama still gets a random heading). One boolean, or one per dataset"
+        description: "rotate both views of a training pair by a random multiple of 90 deg (stage 1 also flips them), as the paper does; false: north-up pairs (an unknown-orientation panorama still gets a random heading). One boolean, or one per dataset (vigor-same / vigor-cross keys override vigor)"
         oneOf:
           - type: boolean
-          - {$ref: "#/$defs/per_dataset_bool"}
+          - {$ref: "#/$defs/per_setting_bool"}
       shift_augmentation:
         default: 0
-        description: "translate each training aerial (zero fill) so that its camera lands at a uniform point of the centred square of this fraction of the aerial's side (VIGOR's positives hold the camera in the central half: 0.5); 0 off. One fraction, or one per dataset"
+        description: "translate each training aerial (zero fill) so that its camera lands at a uniform point of the centred square of this fraction of the aerial's side (VIGOR's positives hold the camera in the central half: 0.5); 0 off. One fraction, or one per dataset (vigor-same / vigor-cross keys override vigor)"
         oneOf:
           - {$ref: "#/$defs/fraction"}
-          - {$ref: "#/$defs/per_dataset_fraction"}
+          - {$ref: "#/$defs/per_setting_fraction"}
       colour_jitter:
         type: number
         minimum: 0
@@ -293,11 +311,18 @@ properties:
     properties:
       enabled: {type: boolean, description: "train the pretraining models and start trainings from them"}
       stages:
-        type: array
-        items: {type: string, enum: [stage1, stage2]}
-        minItems: 1
-        uniqueItems: true
-        description: the stages whose trainings start from a pretraining model (the others start from nothing)
+        description: "the stages whose trainings start from a pretraining model (the others start from nothing): one list, or one per dataset (a vigor-same / vigor-cross key overrides vigor for that benchmark)"
+        oneOf:
+          - {$ref: "#/$defs/stage_list", minItems: 1}
+          - type: object
+            additionalProperties: false
+            required: [vigor, cvusa, cvact]
+            properties:
+              vigor: {$ref: "#/$defs/stage_list"}
+              cvusa: {$ref: "#/$defs/stage_list"}
+              cvact: {$ref: "#/$defs/stage_list"}
+              vigor-same: {$ref: "#/$defs/stage_list"}
+              vigor-cross: {$ref: "#/$defs/stage_list"}
       seed: {type: integer, minimum: 0, description: seed of the pretraining world (differ from synthetic.seed)}
       benchmark: {type: string, enum: [same, cross], description: "the pretraining world's split trained on (cross: its two training-style cities only)"}
       vigor: {type: object, default: {}, description: "overrides of synthetic.vigor for the pretraining world"}
