@@ -94,10 +94,15 @@ pretrain:
   # 2.6 % and 6.5 m after 30 epochs (held-out R@1 stalls after 11: the 2,337 pairs are memorised);
   # pretrained on 2,337 pairs of another world, 10.4 % and 3.7 m; on 6,325 pairs (this world), 18.5 %, 2.4 m.
   enabled: true
-  # Only stage 2 starts from its pretraining. Measured at stage 1's temperature 0.2 (6 epochs, validation): from
-  # the stage-1 pretraining, CVACT-Val R@1 0.4-0.8 % against 4.5 % from nothing, VIGOR same-area R@100 32.8 %
-  # against 39.6 % (that pretraining learns only to tell its two cities apart).
-  stages: [stage2]
+  # stages: one list, or one per dataset (vigor-same / vigor-cross keys may override vigor). VIGOR's stage 1
+  # starts from the stage-1 pretraining too (and trains 10 epochs, train.stage1.epochs), CVUSA's and CVACT's
+  # from nothing. Measured (stage 1 at the last epoch, validation): VIGOR same-area (by panorama, 264 queries
+  # among 1,024 aerials) R@1 15.2 % against 6.4 % from nothing after 16 epochs, median rank of the positive
+  # 1.2 against 3.6 %; VIGOR cross-area on the unseen cities of `snakemake unseen_cities` (6,324 queries,
+  # 1,152 aerials) baseline 0.11 % either way, C-BEV (mined and primed by it) 11.26 % (no prior 12.52 %)
+  # against 11.13 % (13.00 %), in 171 instead of 316 s. From the stage-1 pretraining CVUSA and CVACT-Val fell
+  # to 2.0 against 15.0 % and 29.2 against 56.8 % (R12, 7 epochs): it learns to tell its two cities apart.
+  stages: {vigor: [stage1, stage2], cvusa: [stage2], cvact: [stage2]}
   seed: 1
   benchmark: cross
   vigor: {tiles_per_side: 24}
@@ -134,7 +139,9 @@ train:
   # query's own surroundings). Stage-2 epochs are few because every stage-2 training starts from its pretraining
   # (section pretrain): a pretrained stage 2's validation R@1 no longer rises after 5 of 8 epochs (measured).
   # Stage 2 then mines (2 random epochs of 8 gave 10.4 % against 7.8 % with 8 random, measured).
-  # Stage 1 from scratch (see pretrain.stages), until its validation R@1 stops rising: CVACT-Val
+  # VIGOR's stage 1 from its pretraining (see pretrain.stages), 10 epochs: validation R@1 by panorama 14.4,
+  # 15.2, 15.2 % over the last three (from nothing it took 16 epochs to reach 6.4 %, 7.2 at best).
+  # CVUSA's and CVACT's from scratch, until their validation R@1 stops rising: CVACT-Val
   # validation R@1 6.2 % after 6 epochs, 19.3 % after 10, 38.7 % after 16 (37.9 % at epoch 13). CVUSA needs 32:
   # after 16 epochs 2.8 % and rising (1.6 % at epoch 13); after 32, 6.7 % (7.5 % at epoch 26).
   # On VIGOR it trains on north-up pairs (rotate_augmentation; the paper turns both views by k x 90 deg and
@@ -144,8 +151,9 @@ train:
   # unknown_epochs: an unknown-orientation stage 1 starts from its known twin (init_unknown_from_known). Its validation
   # R@1 is flat on VIGOR and CVUSA, so 8 epochs: VIGOR same-area 0.0-1.3 % over 16 epochs (0.65 % at 8 and at 16;
   # 308 queries), CVUSA 0.4-2.4 % over 32 (0.8 % at 8, 1.6 % at 32; 254 queries); CVACT-Val still rises after 8
-  # (1.2 % at 5, 3.3 % at 8, 4.1 % at 12, 3.7 % at 16; 243 queries), so 16.
-  stage1: {epochs: {vigor: 16, cvusa: 32, cvact: 16}, unknown_epochs: {vigor: 8, cvusa: 8, cvact: 16},
+  # (1.2 % at 5, 3.3 % at 8, 4.1 % at 12, 3.7 % at 16; 243 queries), so 16. VIGOR same-area from its
+  # pretrained known twin: 9.1, 10.6, 11.0, 10.6 % over epochs 5-8 (264 queries).
+  stage1: {epochs: {vigor: 10, cvusa: 32, cvact: 16}, unknown_epochs: {vigor: 8, cvusa: 8, cvact: 16},
            random_epochs: 3, batch_size: 32, lr: 1.0e-3, weight_decay: 0.01, warmup_epochs: 1,
            mining_every: 2, label_smoothing: 0.1, temperature: 0.2, min_distance_m: 0.0,
            checkpoint_every: 20, rotate_augmentation: {vigor: false, cvusa: true, cvact: true}}
