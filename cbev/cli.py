@@ -51,11 +51,13 @@ def _prepare_torch(threads: int | None) -> None:
 
 @command("check-config")
 def _check_config(args: argparse.Namespace, config: dict) -> None:
+    from cbev.config import config_source
     from cbev.data.layout import check_roots
     from cbev.data.synthetic import check_vigor_options
 
     check_roots(config)  # a root that is no dataset fails here, as in the workflow's dry run
-    check_vigor_options(config["synthetic"]["vigor"])  # e.g. a style override of no such field
+    source = config_source(args.config, overrides=args.config_json is not None)
+    check_vigor_options(config["synthetic"]["vigor"], source=source)  # e.g. a style override of no such field
     print(f"config OK (flavour {config['flavour']})")
 
 

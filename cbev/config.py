@@ -135,16 +135,19 @@ def load_config(paths: Iterable[str | Path] = (), overrides: dict | None = None,
         raise ConfigError("default config not found: run from a checkout of the repository (an installed package "
                           "reads config/, workflow/schemas/ and results/published.csv from the working directory)",
                           path=DEFAULT_CONFIG)
+    paths = list(paths)
     config: dict[str, Any] = read_yaml(DEFAULT_CONFIG) if with_default else {}
-    names = [str(DEFAULT_CONFIG)] if with_default else []
     for path in paths:
         config = deep_merge(config, read_yaml(path))
-        names.append(str(path))
     if overrides:
         config = deep_merge(config, overrides)
-        names.append("overrides")
-    return validate(config, source=" + ".join(Path(n).name if n != "overrides" else n for n in names),
-                    consistency=consistency)
+    return validate(config, source=config_source(paths, bool(overrides), with_default), consistency=consistency)
+
+
+def config_source(paths: Iterable[str | Path] = (), overrides: bool = False, with_default: bool = True) -> str:
+    """How errors name a merged config: its files in order ('config.yaml + my.yaml'), then 'overrides'."""
+    names = ([DEFAULT_CONFIG.name] if with_default else []) + [Path(p).name for p in paths]
+    return " + ".join(names + (["overrides"] if overrides else [])) or "config"
 
 
 def config_hash(section: Any) -> str:

@@ -374,7 +374,7 @@ def test_bad_style_override_is_refused_by_check_config(tmp_path, run_cbev):
     bad.write_text(BAD_STYLE[0])
     proc = run_cbev("check-config", "--config", bad, cwd=tmp_path)
     assert proc.returncode == 2, proc.stdout + proc.stderr
-    assert BAD_STYLE[1] in proc.stderr.strip().splitlines()[-1], proc.stderr
+    assert f"config.yaml + bad.yaml {BAD_STYLE[1]}" in proc.stderr.strip().splitlines()[-1], proc.stderr
 
 
 def test_unparsable_config_names_file_and_line(tmp_path, run_cbev):
@@ -407,6 +407,8 @@ def test_bad_config_fails_the_dry_run(name, shown, tmp_path):
     output = proc.stdout + proc.stderr
     assert proc.returncode != 0, output
     assert shown in output and words in output, output
+    if shown.startswith("["):  # the project's own checks name the config files too
+        assert f"config.yaml + bad.yaml {shown}" in output, output
 
 
 def test_bad_style_override_fails_the_dry_run(tmp_path):
@@ -415,7 +417,7 @@ def test_bad_style_override_fails_the_dry_run(tmp_path):
     proc = _dry_run("--configfile", str(bad))
     output = proc.stdout + proc.stderr
     assert proc.returncode != 0, output
-    assert BAD_STYLE[1] in output, output
+    assert f"config.yaml + bad.yaml {BAD_STYLE[1]}" in output, output
 
 
 def test_missing_dataset_root_fails_the_dry_run(tmp_path):

@@ -7,7 +7,7 @@ from snakemake.utils import validate
 
 from pathlib import Path
 
-from cbev.config import check_consistency, deep_merge, pretrained_stages, SCHEMA_PATH
+from cbev.config import check_consistency, config_source, deep_merge, pretrained_stages, SCHEMA_PATH
 from cbev.data.layout import check_roots
 from cbev.data.prepare import AERIAL_ARRAYS, ARRAY_NAMES
 from cbev.data.registry import names as dataset_names
@@ -28,9 +28,12 @@ from cbev.experiments import (
 )
 
 validate(config, schema=str(SCHEMA_PATH))
-check_consistency(config, source="config")
+# Errors name the config files in merge order: the Snakefile's configfile, then the --configfile ones.
+_OVERLAYS = list(workflow.overwrite_configfiles or [])
+CONFIG_SOURCE = config_source([f for f in workflow.configfiles if f not in _OVERLAYS] + _OVERLAYS, with_default=False)
+check_consistency(config, source=CONFIG_SOURCE)
 check_roots(config)  # a dataset layout error surfaces in a dry run, before any job
-check_vigor_options(config["synthetic"]["vigor"])  # so does a bad synthetic world option
+check_vigor_options(config["synthetic"]["vigor"], source=CONFIG_SOURCE)  # so does a bad synthetic world option
 
 DATA = config["data_dir"]
 PREPARED = f"{DATA}/prepared"
