@@ -288,4 +288,6 @@ def test_trainings_heading_the_longest_chains_come_first():
     ahead = [int(b.get("priority", 0)) for b in blocks
              if b["rule"] in ("synthesize", "prepare_dataset", "synthesize_pretrain_world", "prepare_pretrain_world",
                               "pretrain")]
-    assert len(ahead) == 9 and min(ahead) > max(int(b["priority"]) for b in trains.values())
+    # 3 worlds, 3 preparations, the pretraining world and its preparation, and the two pretraining models
+    # (stage 2; stage 1 for VIGOR's baseline, pretrain.stages)
+    assert len(ahead) == 10 and min(ahead) > max(int(b["priority"]) for b in trains.values())
