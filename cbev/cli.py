@@ -262,7 +262,10 @@ def _compare(args: argparse.Namespace, config: dict) -> int:
             raise CbevError("required unless --check is given", key="--" + name.replace("_", "-"))
     flavour = args.flavour or config["flavour"]
     reference = args.expected or compare.default_reference(flavour)
-    result = compare.compare_results(compare.read_result_files(args.results), reference, config["compare"])
+    spread = args.spread or (compare.spread_reference(flavour) if config["compare"].get("spread_sd") is not None
+                             else None)
+    result = compare.compare_results(compare.read_result_files(args.results), reference, config["compare"],
+                                     spread)
     compare.write_report(result, args.out_md, args.out_csv)  # written whatever the verdict
     print(result.summary(), file=sys.stderr if result.failed else sys.stdout)
     return 1 if result.failed and not args.exit_zero else 0
@@ -418,6 +421,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--expected", default=None, help="reference CSV (default: results/published.csv for "
                    "flavour paper, else tests/expected/<flavour>.csv)")
     p.add_argument("--flavour", default=None, help="picks the default --expected (default: the config's flavour)")
+    p.add_argument("--spread", default=None, metavar="SEEDS_CSV",
+                   help="seeds file for compare.spread_sd (default: tests/expected/<flavour>_seeds.csv)")
     p.add_argument("--out-md", default=None, help="the report (summary line, then non-PASS rows first)")
     p.add_argument("--out-csv", default=None, help="the same rows as CSV, with the cells' key fields")
     p.add_argument("--exit-zero", action="store_true", help="exit 0 when the comparison fails (errors still 2)")

@@ -194,6 +194,10 @@ compare:
   # AMD EPYC moved four pose errors of the numbers measured on an Intel Xeon by 1-3e-4 (the files keep four
   # decimals). 1e-3 is a thousandth of a point, metre or degree, far below what any change moves.
   expected: 1.0e-3
+  # null: the exact comparison alone. A number k: a cell beyond `expected` but within k sd of its mean over
+  # the seeds of tests/expected/<flavour>_seeds.csv is SPREAD, reported and not a failure. For a run on
+  # another kind of CPU, which trains other models (`snakemake compare --configfile config/spread.yaml`).
+  spread_sd: null
 
 claims:
   # Thresholds of `snakemake claims` (cbev/report/claims.py), the choices in the paper's claims:

@@ -80,7 +80,8 @@ def test_identical_results_pass(tmp_path, expected):
     assert list(report["status"]) == ["PASS"] * len(ROWS)
     assert (report["diff"] == 0).all()
     md = (tmp_path / "compare.md").read_text().splitlines()
-    assert md[0] == f"**compare PASS: 0 FAIL, 0 MISSING, 0 IMPROVED, 0 NEW, {len(ROWS)} PASS against {expected}**"
+    assert md[0] == (f"**compare PASS: 0 FAIL, 0 MISSING, 0 IMPROVED, 0 NEW, 0 SPREAD, {len(ROWS)} PASS "
+                     f"against {expected}**")
     assert [c.strip() for c in md[4].split("|")[1:-1]] == ["key", "ours", "reference", "diff", "tolerance",
                                                           "status", "note"]
 
@@ -97,7 +98,7 @@ def test_beyond_tolerance_fails_with_exit_1(tmp_path, expected, metric, delta, s
     assert list(changed.values()) == [status] and metric in next(iter(changed))
     md = (tmp_path / "compare.md").read_text()
     assert md.startswith(f"**compare FAIL: {int(status == 'FAIL')} FAIL, 0 MISSING, {int(status == 'IMPROVED')} "
-                         "IMPROVED, 0 NEW, 4 PASS")
+                         "IMPROVED, 0 NEW, 0 SPREAD, 4 PASS")
     # Non-PASS rows come first in the table.
     assert md.splitlines()[6].split("|")[6].strip() == status
     assert "compare FAIL" in done.stderr
@@ -263,7 +264,7 @@ def test_snakemake_compare_fails_and_keeps_the_report(tmp_path):
          "--allowed-rules", "compare_report", "compare", "--", "compare"],
         cwd=tmp_path, capture_output=True, text=True, env=env)
     assert done.returncode != 0, done.stdout + done.stderr
-    summary = "compare FAIL: 1 FAIL, 0 MISSING, 0 IMPROVED, 0 NEW, 4 PASS"
+    summary = "compare FAIL: 1 FAIL, 0 MISSING, 0 IMPROVED, 0 NEW, 0 SPREAD, 4 PASS"
     assert (tmp_path / "tables" / "compare.md").read_text().startswith(f"**{summary}")
     assert statuses(tmp_path / "tables" / "compare.csv")["vigor/cross/known/baseline/-/r5"] == "FAIL"
     assert (tmp_path / "logs" / "compare.log").read_text().startswith(summary)
@@ -333,3 +334,64 @@ def test_rendered_table_shows_mean_and_std_across_seeds():
     markdown, latex = render_table(1, ours, load_published())
     assert "12.00 ± 2.00" in markdown
     assert r"12.00 $\pm$ 2.00" in latex
+
+
+# --- the spread over seeds (compare.spread_sd): another CPU trains other models -------------
+
+def seeds_file(path: Path, sd: float, n: int = 3) -> Path:
+    """Expected numbers of a seeds run: the means (ROWS) with their sd and number of seeds."""
+    return write(path, frame(flavour="smoke_seeds", seed="0,1,2").assign(value_std=sd, n_seeds=n))
+
+
+@pytest.mark.parametrize("delta, sd, n, status", [
+    (-3.0, 2.0, 3, "SPREAD"),     # 3 points off, within 2 sd = 4 of the seeds' mean
+    (+3.0, 2.0, 3, "SPREAD"),     # better by as much: the same
+    (-5.0, 2.0, 3, "FAIL"),       # beyond 2 sd
+    (+5.0, 2.0, 3, "IMPROVED"),
+    (-0.5, 0.0, 3, "FAIL"),       # seeds that agree exactly leave the exact comparison
+    (-0.5, 2.0, 1, "FAIL"),       # one seed is no spread
+])
+def test_a_cell_within_the_seeds_spread_is_reported_not_failed(tmp_path, expected, delta, sd, n, status):
+    seeds = seeds_file(tmp_path / "seeds.csv", sd, n)
+    done = run_compare(tmp_path, shifted("r1", delta), expected, "--spread", str(seeds),
+                       "--config-json", '{"compare": {"spread_sd": 2.0}}')
+    assert statuses(tmp_path / "compare.csv")["vigor/same/known/cbev/-/r1"] == status
+    assert done.returncode == (0 if status == "SPREAD" else 1), done.stderr
+    if status == "SPREAD":
+        report = read_report(tmp_path / "compare.csv")
+        note = report.loc[report["status"] == "SPREAD", "note"].iloc[0]
+        assert note == "within 2 sd of the mean over 3 seeds, 50 +- 2"
+        assert "0 FAIL" in done.stdout and "1 SPREAD" in done.stdout
+
+
+def test_without_spread_sd_the_seeds_file_changes_nothing(tmp_path, expected):
+    seeds = seeds_file(tmp_path / "seeds.csv", 2.0)
+    done = run_compare(tmp_path, shifted("r1", -3.0), expected, "--spread", str(seeds))
+    assert done.returncode == 1
+    assert statuses(tmp_path / "compare.csv")["vigor/same/known/cbev/-/r1"] == "FAIL"
+
+
+def test_a_seeds_file_without_spread_is_exit_2_naming_it(tmp_path, expected):
+    means_only = write(tmp_path / "seeds.csv", frame(flavour="smoke_seeds", seed="0,1,2"))
+    done = run_compare(tmp_path, shifted("r1", -3.0), expected, "--spread", str(means_only),
+                       "--config-json", '{"compare": {"spread_sd": 2.0}}')
+    assert done.returncode == 2
+    assert f"{means_only} [value_std]" in done.stderr and not (tmp_path / "compare.csv").exists()
+    missing = run_compare(tmp_path, frame(), expected, "--spread", str(tmp_path / "absent.csv"),
+                          "--config-json", '{"compare": {"spread_sd": 2.0}}')
+    assert missing.returncode == 2 and "absent.csv" in missing.stderr
+
+
+def test_update_expected_of_a_seeds_run_keeps_the_spread(tmp_path):
+    from cbev.report.compare import seed_spread
+    from cbev.results import aggregate_seeds
+
+    per_seed = pd.concat([frame(seed=s).assign(value=frame()["value"] + d)
+                          for s, d in ((0, -1.0), (1, 0.0), (2, 1.0))])
+    tables = write(tmp_path / "table1.csv", aggregate_seeds(per_seed))
+    out = tmp_path / "smoke_seeds.csv"
+    assert main(["update-expected", "--results", str(tables), "--flavour", "smoke", "--out", str(out)]) == 0
+    assert list(pd.read_csv(out, nrows=0).columns) == RESULT_COLUMNS + ["value_std", "n_seeds"]
+    spread = seed_spread(read_result_files([out]), out)
+    assert (spread["sd"] == 1.0).all() and (spread["n"] == 3).all()
+    assert dict(zip(spread["metric"], spread["mean"])) == dict(zip(frame()["metric"], frame()["value"]))

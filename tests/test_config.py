@@ -11,8 +11,13 @@ from cbev.errors import ConfigError
 
 @pytest.mark.parametrize("overlay", sorted(p.name for p in (REPO_ROOT / "config").glob("*.yaml")))
 def test_shipped_configs_are_valid(overlay):
+    """Every shipped overlay validates; one that sets a flavour is named after it (config/spread.yaml, which
+    only changes how `compare` judges, keeps the default's)."""
+    import yaml
+
     config = load_config([REPO_ROOT / "config" / overlay])
-    expected = "synthetic" if overlay == "config.yaml" else overlay.removesuffix(".yaml")
+    raw = yaml.safe_load((REPO_ROOT / "config" / overlay).read_text())
+    expected = overlay.removesuffix(".yaml") if "flavour" in raw and overlay != "config.yaml" else "synthetic"
     assert config["flavour"] == expected
 
 

@@ -16,9 +16,15 @@ Status per cell, diff = ours - reference: PASS (|diff| within tolerance), FAIL (
 lower recall, higher error; for metrics without a better direction, the Table 5 side lengths, any
 difference beyond it), IMPROVED (better beyond it), MISSING (in the reference, not in ours), NEW
 (ours, not in the reference). All but PASS fail the comparison, so that the expected file is
-updated on purpose (`snakemake update_expected`), with one exception: NEW against the paper (a
-cell the paper leaves '-'), which is reported only, since the paper cannot be updated.
+updated on purpose (`snakemake update_expected`), with two exceptions: NEW against the paper (a
+cell the paper leaves '-'), which is reported only, since the paper cannot be updated, and SPREAD.
 A comparison of no cell at all fails too: it proves nothing.
+
+SPREAD (only with `compare.spread_sd` = k): a FAIL or IMPROVED cell against the expected numbers that
+lies within k standard deviations of its mean over the seeds of a seeds file (`spread_reference`:
+tests/expected/<flavour>_seeds.csv). Another kind of CPU rounds differently, and over a full training
+that is enough to train other models: their numbers then differ from the expected ones by about as
+much as another seed's, which the exact comparison cannot tell from a regression.
 """
 from __future__ import annotations
 
@@ -43,7 +49,7 @@ KEY = KEY_COLUMNS
 # that moves no number (workers, checkpoint interval) must not fail the comparison.
 PROTOCOL = ("r1p_convention", "labels", "seed", "data_source", "flavour")
 
-STATUSES = ("FAIL", "MISSING", "IMPROVED", "NEW", "PASS")   # report order: worst first
+STATUSES = ("FAIL", "MISSING", "IMPROVED", "NEW", "SPREAD", "PASS")   # report order: worst first
 REPORT_COLUMNS = ("key", "ours", "reference", "diff", "tolerance", "status", "note")
 CSV_COLUMNS = REPORT_COLUMNS + ("fails", "table") + KEY
 
@@ -243,13 +249,57 @@ def reference_kind(path: str | Path) -> ReferenceKind:
     return "paper" if "table" in columns else "expected"
 
 
-def compare_results(ours: pd.DataFrame, reference: str | Path, settings: dict) -> Comparison:
-    """Compare `ours` with the reference file; `settings` is config['compare']."""
+def spread_reference(flavour: str) -> Path:
+    """The seeds file whose spread `compare.spread_sd` uses: tests/expected/<flavour>_seeds.csv (a seeds
+    flavour's own file)."""
+    name = flavour if flavour.endswith("_seeds") else f"{flavour}_seeds"
+    return EXPECTED_DIR / f"{name}.csv"
+
+
+def seed_spread(rows: pd.DataFrame, path: str | Path = "") -> pd.DataFrame:
+    """Per KEY: mean, sd and number of seeds n, from a seeds run's aggregated rows (value = the mean,
+    value_std, n_seeds: what `update_expected` writes for a run of several seeds)."""
+    if "value_std" not in rows or "n_seeds" not in rows:
+        raise DataError("holds no spread over seeds (columns value_std, n_seeds): expected numbers of a "
+                        "seeds run written by `snakemake update_expected` have them", path=path, key="value_std")
+    rows = _normalise(rows).drop_duplicates(list(KEY))
+    sd = pd.to_numeric(rows["value_std"], errors="coerce")
+    n = pd.to_numeric(rows["n_seeds"], errors="coerce").fillna(1)
+    return pd.DataFrame({**{c: rows[c] for c in KEY}, "mean": rows["value"], "sd": sd, "n": n})
+
+
+def apply_spread(frame: pd.DataFrame, spread: pd.DataFrame, sd_factor: float) -> pd.DataFrame:
+    """FAIL / IMPROVED cells within sd_factor sd of their mean over at least two seeds become SPREAD
+    (not a failure); cells whose seeds agree exactly (sd 0) keep the exact comparison."""
+    merged = frame.merge(spread, on=list(KEY), how="left")
+    near = (merged["status"].isin(["FAIL", "IMPROVED"]) & (merged["note"] == "") & (merged["n"] >= 2)
+            & (merged["sd"] > 0) & ((merged["ours"] - merged["mean"]).abs() <= sd_factor * merged["sd"]))
+    out = frame.copy()
+    out.loc[near.to_numpy(), "status"] = "SPREAD"
+    out.loc[near.to_numpy(), "fails"] = False
+    out.loc[near.to_numpy(), "note"] = [
+        f"within {sd_factor:g} sd of the mean over {int(n)} seeds, {m:.6g} +- {sd:.3g}"
+        for m, sd, n in merged.loc[near, ["mean", "sd", "n"]].itertuples(index=False)]
+    return _finish(out.to_dict("records"))
+
+
+def compare_results(ours: pd.DataFrame, reference: str | Path, settings: dict,
+                    spread: str | Path | None = None) -> Comparison:
+    """Compare `ours` with the reference file; `settings` is config['compare']; `spread`, the seeds file
+    that `settings['spread_sd']` applies to (against expected numbers only)."""
     kind = reference_kind(reference)
     if kind == "paper":
         frame = compare_paper(ours, load_published(reference), settings["paper"])
     else:
         frame = compare_expected(ours, read_results(reference), float(settings["expected"]))
+        sd_factor = settings.get("spread_sd")
+        if sd_factor is not None:
+            if spread is None:
+                raise ConfigError("needs a seeds file to take the spread from (--spread)", key="compare.spread_sd")
+            if not Path(spread).is_file():
+                raise DataError("seeds file for compare.spread_sd not found (a seeds run's "
+                                "`snakemake update_expected` writes it)", path=spread)
+            frame = apply_spread(frame, seed_spread(read_results(spread), spread), float(sd_factor))
     return Comparison(frame, str(reference), kind)
 
 
@@ -287,7 +337,7 @@ def render_markdown(comparison: Comparison) -> str:
             else "the expected numbers (update them on purpose: `snakemake update_expected`)")
     failing = "FAIL, MISSING and IMPROVED fail" + (
         "; NEW (a cell the paper leaves '-') is reported only" if comparison.kind == "paper"
-        else ", and so does NEW")
+        else ", and so does NEW; SPREAD (within the seeds' spread, compare.spread_sd) is reported only")
     body = [[_md(r.key), _number(r.ours), _number(r.reference), _number(r.diff, signed=True),
              f"{r.tolerance:g}", r.status, _md(r.note)] for r in frame.itertuples(index=False)]
     table = tabulate(body, headers=list(REPORT_COLUMNS), tablefmt="github", disable_numparse=True,
@@ -318,7 +368,8 @@ def read_report(path: str | Path) -> pd.DataFrame:
 
 
 def expected_rows(ours: pd.DataFrame, flavour: str) -> pd.DataFrame:
-    """Our rows as an expected file: result columns, one row per result, sorted by key."""
+    """Our rows as an expected file: result columns (and, from a run of several seeds, value_std and
+    n_seeds: the spread `compare.spread_sd` uses), one row per result, sorted by key."""
     if flavour == "paper":
         raise ConfigError("the paper's numbers are not updated from runs (results/published.csv "
                           "is transcribed from the paper)", key="flavour")
@@ -329,7 +380,9 @@ def expected_rows(ours: pd.DataFrame, flavour: str) -> pd.DataFrame:
         raise DataError(f"rows of flavour {first['flavour']!r}, not {flavour!r}: expected numbers "
                         "come from a run of their own flavour", path=first.get("source"), key="flavour")
     rows = ours.drop_duplicates(list(KEY + PROTOCOL))
-    return rows.sort_values(list(KEY + PROTOCOL), kind="stable")[RESULT_COLUMNS].reset_index(drop=True)
+    spread = [c for c in ("value_std", "n_seeds")
+              if c in rows and pd.to_numeric(rows[c], errors="coerce").notna().any()]
+    return rows.sort_values(list(KEY + PROTOCOL), kind="stable")[RESULT_COLUMNS + spread].reset_index(drop=True)
 
 
 def write_expected(ours: pd.DataFrame, flavour: str, path: str | Path) -> pd.DataFrame:

@@ -12,6 +12,7 @@ from cbev.data.layout import check_roots
 from cbev.data.prepare import AERIAL_ARRAYS, ARRAY_NAMES
 from cbev.data.registry import names as dataset_names
 from cbev.data.synthetic import check_vigor_options
+from cbev.report.compare import spread_reference
 from cbev.models.weights import weights_file
 from cbev.report.table_specs import TABLES
 from cbev.experiments import (

@@ -138,6 +138,8 @@ COMPARE_REFERENCE = (
     "results/published.csv" if config["flavour"] == "paper" else f"tests/expected/{config['flavour']}.csv"
 )
 RESULT_TABLES = expand("results/data/table{n}.csv", n=sorted(TABLES))
+# compare.spread_sd set: the seeds file whose spread makes a cell SPREAD instead of FAIL (cbev/report/compare.py).
+COMPARE_SPREAD = [] if config["compare"].get("spread_sd") is None else [str(spread_reference(config["flavour"]))]
 
 
 # `snakemake compare` = compare_report + compare. Snakemake deletes the outputs of a failed job,
@@ -149,6 +151,7 @@ rule compare_report:
     input:
         results=RESULT_TABLES,
         reference=COMPARE_REFERENCE,
+        spread=COMPARE_SPREAD,
     output:
         md=report("tables/compare.md", category="Comparison"),
         csv="tables/compare.csv",
@@ -159,10 +162,11 @@ rule compare_report:
         ENV
     params:
         flavour=lambda wc: config["flavour"],
+        spread=lambda wc, input: f"--spread {shlex.quote(input.spread[0])}" if input.spread else "",
         cfg=cfg_json("flavour", "compare"),
     shell:
         "python -m cbev compare --results {input.results:q} --expected {input.reference:q} "
-        "--flavour {params.flavour} --out-md {output.md:q} --out-csv {output.csv:q} --exit-zero "
+        "--flavour {params.flavour} {params.spread} --out-md {output.md:q} --out-csv {output.csv:q} --exit-zero "
         "--config-json {params.cfg:q} > {log:q} 2>&1"
 
 

@@ -393,6 +393,11 @@ properties:
         type: number
         minimum: 0
         description: absolute tolerance against tests/expected/<flavour>.csv
+      spread_sd:
+        type: [number, "null"]
+        exclusiveMinimum: 0
+        default: null
+        description: "null, or k: a cell within k sd of its mean over the seeds of tests/expected/<flavour>_seeds.csv is SPREAD (not a failure)"
   claims:
     type: object
     additionalProperties: false
