@@ -69,7 +69,10 @@ model:
   stage1_dims: [16, 32, 64, 384]
   stage2:
     stride: 4                    # F_A / F_B stride (Table 3 ablates it)
-    channels: {"4": 16, "8": 8, "16": 4}   # c for each stride (the paper: 128 / 32 / 8 at 4 / 8 / 16)
+    # c for each stride (the paper: 128 / 32 / 8 at 4 / 8 / 16). 32 at stride 4 (its pretraining too), measured on
+    # VIGOR same-area validation (264 queries, 264 aerials, no prior): R@1 46.2 against 48.9 % known, 22.0 against
+    # 22.7 % unknown orientation; median position 1.74 against 2.01 m known.
+    channels: {"4": 16, "8": 8, "16": 4}
     pano_stride: 4               # F_P stride (the paper: 8)
     pano_channels: 32            # F_P channels (the paper: 256)
     depth_bins: 8                # d of the polar BEV
@@ -100,7 +103,9 @@ pretrain:
   # among 1,024 aerials) R@1 15.2 % against 6.4 % from nothing after 16 epochs, median rank of the positive
   # 1.2 against 3.6 %; VIGOR cross-area on the unseen cities of `snakemake unseen_cities` (6,324 queries,
   # 1,152 aerials) baseline 0.11 % either way, C-BEV (mined and primed by it) 11.26 % (no prior 12.52 %)
-  # against 11.13 % (13.00 %), in 171 instead of 316 s. From the stage-1 pretraining CVUSA and CVACT-Val fell
+  # against 11.13 % (13.00 %), in 171 instead of 316 s. The cross-area stage 1 stopped after 2 epochs, where its
+  # held-out validation peaks (2.8 % after 1): unseen cities baseline 0.21 %, C-BEV 9.77 % (no prior 12.71 %)
+  # against 0.16 %, 10.88 % (12.54 %) after 10 (measured on another host): the prior hurts more. From the stage-1 pretraining CVUSA and CVACT-Val fell
   # to 2.0 against 15.0 % and 29.2 against 56.8 % (R12, 7 epochs): it learns to tell its two cities apart.
   stages: {vigor: [stage1, stage2], cvusa: [stage2], cvact: [stage2]}
   seed: 1
