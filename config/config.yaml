@@ -103,8 +103,8 @@ pretrain:
   # among 1,024 aerials) R@1 15.2 % against 6.4 % from nothing after 16 epochs, median rank of the positive
   # 1.2 against 3.6 %; VIGOR cross-area on the unseen cities of `snakemake unseen_cities` (6,324 queries,
   # 1,152 aerials) baseline 0.11 % either way, C-BEV (mined and primed by it) 11.26 % (no prior 12.52 %)
-  # against 11.13 % (13.00 %), in 171 instead of 316 s. The cross-area stage 1 stopped after 2 epochs, where its
-  # held-out validation peaks (2.8 % after 1): unseen cities baseline 0.21 %, C-BEV 9.77 % (no prior 12.71 %)
+  # against 11.13 % (13.00 %), in 171 instead of 316 s. The cross-area stage 1 stopped after 2 epochs (held-out
+  # validation R@1 2.8 % after 1, 1.4 % after 2): unseen cities baseline 0.21 %, C-BEV 9.77 % (no prior 12.71 %)
   # against 0.16 %, 10.88 % (12.54 %) after 10 (measured on another host): the prior hurts more. From the stage-1 pretraining CVUSA and CVACT-Val fell
   # to 2.0 against 15.0 % and 29.2 against 56.8 % (R12, 7 epochs): it learns to tell its two cities apart.
   stages: {vigor: [stage1, stage2], cvusa: [stage2], cvact: [stage2]}
