@@ -71,15 +71,28 @@ def validate(config: dict, source: str = "config", consistency: bool = True) -> 
     validator = jsonschema.Draft202012Validator(load_schema())
     errors = sorted(validator.iter_errors(config), key=lambda e: list(e.absolute_path))
     if errors:
-        err = errors[0]
+        err, message = _explained(errors[0])
         key = ".".join(str(p) for p in err.absolute_path) or "<top level>"
-        message = err.message
         if err.validator == "additionalProperties":
             message = f"unknown key: {message}"
         raise ConfigError(message, path=source, key=key)
     if consistency:
         check_consistency(config, source)
     return config
+
+
+def _explained(err):
+    """(error, message) of a schema error. A oneOf / anyOf error ("is not valid under any of the given
+    schemas") is replaced by the failure within the alternative of the value's own type, so that the
+    message says what is wrong (and the key may name the item); where no alternative has its type, the
+    message names the types allowed."""
+    if err.validator not in ("oneOf", "anyOf") or not err.context:
+        return err, err.message
+    own_type = [e for e in err.context if not (e.validator == "type" and not e.relative_path)]
+    if own_type:
+        return _explained(min(own_type, key=lambda e: [str(p) for p in e.relative_path]))
+    types = [repr(e.validator_value) for e in err.context]
+    return err, f"{err.instance!r} is not of type {' or '.join(dict.fromkeys(types))}"
 
 
 def check_consistency(config: dict, source: str = "config") -> None:

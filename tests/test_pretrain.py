@@ -106,12 +106,19 @@ def test_pretrain_stages_per_dataset(tmp_path):
     assert {re.search(r"--out results/models/([\w-]+)/", c).group(1) for c in known} == set(wanted)
 
 
-@pytest.mark.parametrize("stages", ["[]", "{vigor: [stage1], mars: [stage2]}",
-                                    "{vigor: [stage3], cvusa: [], cvact: []}"])
-def test_pretrain_stages_that_are_not_stages_are_an_error(stages):
+@pytest.mark.parametrize("stages, key, words", [
+    ("[]", "pretrain.stages", "should be non-empty"),
+    ("{vigor: [stage1], mars: [stage2]}", "pretrain.stages", "'mars' was unexpected"),
+    ("{vigor: [stage3], cvusa: [], cvact: []}", "pretrain.stages.vigor.0", "'stage3' is not one of"),
+    ("stage1", "pretrain.stages", "is not of type 'array' or 'object'"),
+])
+def test_pretrain_stages_that_are_not_stages_are_an_error(stages, key, words):
+    """The error says what is wrong within the form the value has (a list, or a map per dataset), not
+    only that it matches neither."""
     with pytest.raises(ConfigError) as err:
         load_config(overrides={"pretrain": {"stages": yaml.safe_load(stages)}})
-    assert err.value.key == "pretrain.stages"
+    assert err.value.key == key and words in str(err.value)
+    assert "any of the given schemas" not in str(err.value)
 
 
 def test_without_pretraining_no_training_waits_for_it(tmp_path):
