@@ -138,8 +138,13 @@ COMPARE_REFERENCE = (
     "results/published.csv" if config["flavour"] == "paper" else f"tests/expected/{config['flavour']}.csv"
 )
 RESULT_TABLES = expand("results/data/table{n}.csv", n=sorted(TABLES))
-# compare.spread_sd set: the seeds file whose spread makes a cell SPREAD instead of FAIL (cbev/report/compare.py).
-COMPARE_SPREAD = [] if config["compare"].get("spread_sd") is None else [str(spread_reference(config["flavour"]))]
+# compare.spread_sd set: the seeds file whose spread makes a cell SPREAD instead of FAIL (cbev/report/compare.py);
+# the paper's numbers have no seeds.
+COMPARE_SPREAD = (
+    [str(spread_reference(config["flavour"]))]
+    if config["compare"].get("spread_sd") is not None and config["flavour"] != "paper"
+    else []
+)
 
 
 # `snakemake compare` = compare_report + compare. Snakemake deletes the outputs of a failed job,
