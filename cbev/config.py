@@ -106,6 +106,10 @@ def check_consistency(config: dict, source: str = "config") -> None:
     if "temperature" in config["train"]["stage2"]:
         raise ConfigError("stage 2's temperature is model.stage2.temperature", path=source,
                           key="train.stage2.temperature")
+    s2 = config["model"]["stage2"]
+    if s2.get("pano_max_stride", 32) < s2["pano_stride"]:
+        raise ConfigError(f"the deepest stage fused into F_P (stride {s2['pano_max_stride']}) is below F_P's "
+                          f"stride {s2['pano_stride']}", path=source, key="model.stage2.pano_max_stride")
     pre = config["pretrain"]
     if pre["enabled"]:
         if config["model"]["backbone"]["pretrained"]:

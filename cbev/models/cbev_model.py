@@ -22,15 +22,17 @@ from cbev.models.matching import score_volume_pairwise
 
 
 class StridedEncoder(nn.Module):
-    """Fully convolutional map at `stride` with `channels` channels, fusing deeper ConvNeXt stages."""
+    """Fully convolutional map at `stride` with `channels` channels, fusing the deeper ConvNeXt stages up to
+    the one at `max_stride` (timm then builds none beyond it)."""
 
-    def __init__(self, backbone_cfg: dict, stride: int, channels: int) -> None:
+    def __init__(self, backbone_cfg: dict, stride: int, channels: int, max_stride: int = 32) -> None:
         super().__init__()
-        if stride not in STRIDE_TO_INDEX:
-            raise ValueError(f"stride must be one of {sorted(STRIDE_TO_INDEX)}, not {stride}")
-        first = STRIDE_TO_INDEX[stride]
+        if stride not in STRIDE_TO_INDEX or max_stride not in STRIDE_TO_INDEX or max_stride < stride:
+            raise ValueError(f"stride {stride} and max_stride {max_stride} must be in {sorted(STRIDE_TO_INDEX)}, "
+                             "max_stride at least stride")
+        first, last = STRIDE_TO_INDEX[stride], STRIDE_TO_INDEX[max_stride]
         self.backbone = create_backbone(backbone_cfg, features_only=True,
-                                        out_indices=tuple(range(first, 4)))
+                                        out_indices=tuple(range(first, last + 1)))
         widths = self.backbone.feature_info.channels()
         self.lateral = nn.ModuleList(nn.Conv2d(w, channels, 1) for w in widths)
 
@@ -54,13 +56,13 @@ def global_normalize(x: torch.Tensor, mask: torch.Tensor | None = None) -> torch
 class CBEVModel(nn.Module):
     def __init__(self, backbone_cfg: dict, stride: int, channels: int, pano_stride: int,
                  pano_channels: int, depth_bins: int, l_B: int, n_t: int, n_theta: int,
-                 temperature: float, normalize: str = "global") -> None:
+                 temperature: float, normalize: str = "global", pano_max_stride: int = 32) -> None:
         super().__init__()
         if normalize not in ("global", "cell"):
             raise ValueError(f"normalize must be 'global' or 'cell', not {normalize!r}")
         self.per_cell = normalize == "cell"
         self.aerial_encoder = StridedEncoder(backbone_cfg, stride, channels)
-        self.pano_encoder = StridedEncoder(backbone_cfg, pano_stride, pano_channels)
+        self.pano_encoder = StridedEncoder(backbone_cfg, pano_stride, pano_channels, pano_max_stride)
         self.bev = BEVProjection(pano_channels, channels, depth_bins, l_B)
         self.l_B, self.n_t, self.n_theta, self.temperature = l_B, n_t, n_theta, temperature
 

@@ -31,7 +31,8 @@ def build_model(stage: str, model_cfg: dict, dataset: str, orientation: str) -> 
                      pano_stride=s2["pano_stride"], pano_channels=s2["pano_channels"],
                      depth_bins=s2["depth_bins"], l_B=s2["l_B"][dataset], n_t=s2["n_t"][dataset],
                      n_theta=s2["n_theta_unknown"] if orientation == "unknown" else 1,
-                     temperature=s2["temperature"], normalize=s2.get("normalize", "global"))
+                     temperature=s2["temperature"], normalize=s2.get("normalize", "global"),
+                     pano_max_stride=s2.get("pano_max_stride", 32))
 
 
 def model_from_payload(payload: dict) -> torch.nn.Module:

@@ -294,6 +294,7 @@ properties:
             description: "channels c of F_A / F_B for each stride"
           pano_stride: {type: integer, enum: [4, 8, 16, 32], description: "stride of the panorama features F_P"}
           pano_channels: {$ref: "#/$defs/posint", description: "channels of F_P"}
+          pano_max_stride: {type: integer, enum: [4, 8, 16, 32], default: 32, description: "stride of the deepest ConvNeXt stage fused into F_P (at least pano_stride); 32: all of them"}
           depth_bins: {$ref: "#/$defs/posint", description: "depth bins d of the polar BEV"}
           l_B: {$ref: "#/$defs/per_dataset_int", description: "side of the BEV map F_B in cells, per dataset"}
           n_t: {$ref: "#/$defs/per_dataset_int", description: "translation hypotheses per axis, per dataset"}
