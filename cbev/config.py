@@ -131,10 +131,11 @@ def check_consistency(config: dict, source: str = "config") -> None:
         raise ConfigError(f"stride {s2['stride']} has no channel count", path=source,
                           key="model.stage2.channels")
     for name, sizes in config["prepare"]["sizes"].items():
-        l_a = sizes["aerial_px"] // s2["stride"]
+        px = stage2_aerial_px(sizes)
+        l_a = px // s2["stride"]
         l_b, n_t = s2["l_B"][name], s2["n_t"][name]
         if l_b > l_a:
-            raise ConfigError(f"l_B = {l_b} exceeds l_A = {l_a} (aerial_px {sizes['aerial_px']} / "
+            raise ConfigError(f"l_B = {l_b} exceeds l_A = {l_a} (stage-2 aerial {px} px / "
                               f"stride {s2['stride']})", path=source, key=f"model.stage2.l_B.{name}")
         if n_t > l_a - l_b + 1:
             raise ConfigError(f"n_t = {n_t} > l_A - l_B + 1 = {l_a - l_b + 1} (l_A = {l_a}, l_B = {l_b})",
@@ -189,6 +190,12 @@ def pretrained_stages(pretrain: dict, dataset: str, benchmark: str | None = None
     if not pretrain["enabled"]:
         return []
     return list(per_dataset(pretrain["stages"], dataset, [], benchmark))
+
+
+def stage2_aerial_px(sizes: dict) -> int:
+    """Side of a dataset's stage-2 aerials in pixels (`prepare.sizes.<dataset>`): `stage2_aerial_px`, else
+    `aerial_px` (stage 1's, and Table 6's metric-size array's)."""
+    return int(sizes.get("stage2_aerial_px") or sizes["aerial_px"])
 
 
 def stage_epochs(stage_cfg: dict, dataset: str, from_known: bool = False, benchmark: str | None = None) -> int:

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import pandas as pd
 
-from cbev.config import stage_epochs
+from cbev.config import stage2_aerial_px, stage_epochs
 
 ORIENTATIONS = ("known", "unknown")
 MAIN_TRAIN = ("vigor-same", "vigor-cross", "cvusa-main", "cvact-val")
@@ -100,7 +100,7 @@ def variant_overlay(config: dict, variant: str, stage: str) -> dict:
         l_b = {d: max(2, int(round(v * scale))) | 1 if v > 1 else v for d, v in s2["l_B"].items()}
         n_t = {d: max(1, int(round(v * scale))) if v > 1 else 1 for d, v in s2["n_t"].items()}
         for d, sizes in config["prepare"]["sizes"].items():
-            l_a = sizes["aerial_px"] // stride
+            l_a = stage2_aerial_px(sizes) // stride
             if s2["n_t"][d] == 1:  # one-to-one datasets: the BEV covers the whole aerial
                 l_b[d] = l_a
             l_b[d] = min(l_b[d], l_a)

@@ -21,6 +21,7 @@ import torch
 from PIL import Image, UnidentifiedImageError
 
 from cbev import geo
+from cbev.config import stage2_aerial_px
 from cbev.data.dataset import roll_heading
 from cbev.data.prepare import crop_or_pad_offset, metric_scale, resize_metric, resize_plain
 from cbev.data.vigor import ZOOM, parse_aerial_names, tile_side_m
@@ -141,7 +142,8 @@ def localize(model: torch.nn.Module, pano: np.ndarray, aerials: list[Aerial], si
              pose_temperature: float | None = None) -> list[Localization]:
     """The camera of `pano` (uint8 (H, W, 3) at the model's size) on each aerial, best first.
 
-    sizes: the model's dataset sizes (config prepare.sizes.<dataset>: aerial_px, stage2_m_per_px).
+    sizes: the model's dataset sizes (config prepare.sizes.<dataset>: stage2_m_per_px and the stage-2 aerial
+    side, `stage2_aerial_px` or else `aerial_px`).
     heading_deg: the camera's heading when known (the panorama is turned north-up and, for a model trained
     with unknown orientation, only the north-up slice of its volume is read); None: a model trained with
     known orientation cannot localise (it has no heading hypotheses) and says so.
@@ -153,7 +155,7 @@ def localize(model: torch.nn.Module, pano: np.ndarray, aerials: list[Aerial], si
     if heading_deg is None and model.n_theta == 1:
         raise DataError("this model was trained with known orientation and needs the panorama's heading "
                         "(--heading), or use a model trained with unknown orientation", key="heading")
-    mpp, out_px = float(sizes["stage2_m_per_px"]), int(sizes["aerial_px"])
+    mpp, out_px = float(sizes["stage2_m_per_px"]), stage2_aerial_px(sizes)
     prepared = [load_aerial(a, mpp, out_px) for a in aerials]
     images = np.stack([p[0] for p in prepared])
     north_up = roll_heading(pano, -heading_deg) if heading_deg is not None else pano

@@ -40,7 +40,7 @@ from tabulate import tabulate
 
 from cbev.bench import matching as bm
 from cbev.bench.retrieval import PeakRSS, chunked_gemm, unit_vectors
-from cbev.config import REPO_ROOT, load_config
+from cbev.config import REPO_ROOT, load_config, stage2_aerial_px
 from cbev.errors import DataError
 from cbev.host import cpu_facts, describe_cpu
 from cbev.eval.retrieval import DEFAULT_MEMORY_BUDGET, choose_chunks, retrieve
@@ -128,9 +128,11 @@ def load_configs() -> dict[str, dict]:
     return {"synthetic": synthetic, "paper": paper}
 
 
-def _vigor_sizes(config: dict) -> tuple[int, tuple[int, int]]:
+def _vigor_sizes(config: dict, stage: str = "stage2") -> tuple[int, tuple[int, int]]:
+    """VIGOR's aerial side for `stage` and its panorama (height, width) in pixels."""
     sizes = config["prepare"]["sizes"]["vigor"]
-    return int(sizes["aerial_px"]), (int(sizes["pano_size"][0]), int(sizes["pano_size"][1]))
+    aerial = stage2_aerial_px(sizes) if stage == "stage2" else int(sizes["aerial_px"])
+    return aerial, (int(sizes["pano_size"][0]), int(sizes["pano_size"][1]))
 
 
 # ------------------------------------------------------------------------------------------ timing tools
@@ -602,8 +604,8 @@ def run(settings: Settings, progress: Callable[[str], None] | None = None) -> Re
     # 4. training
     for size in settings.train_sizes:
         cfg = configs[size]
-        a_px, p_hw = _vigor_sizes(cfg)
         for stage in ("stage1", "stage2"):
+            a_px, p_hw = _vigor_sizes(cfg, stage)
             batch = settings.train_batch.get(size) or int(cfg["train"][stage]["batch_size"])
             say(f"training: {stage} at {size} sizes, batch {batch}")
             times = train_step_seconds(stage, cfg, a_px, p_hw, batch, settings.train_steps, device, settings.seed)

@@ -5,8 +5,9 @@ Outputs of `prepare_dataset` (one folder, built beside the target and renamed in
   (metres per pixel of each array, camera pixel in the stage-1 and stage-2 aerial frames);
 - pano.npy (N_q, H, W, 3) uint8: panoramas resized to `pano_size`;
 - aerial_stage1.npy (N_r, S, S, 3): aerials resized to S px (varying metric size, as the paper's stage 1);
-- aerial_stage2.npy (N_r, S, S, 3): aerials resized to a fixed metric pixel size, centre-cropped or padded;
-- aerial_cross.npy: the same at the cross-dataset pixel size (Table 6's baseline* and C-BEV*).
+- aerial_stage2.npy (N_r, S2, S2, 3): aerials resized to a fixed metric pixel size, centre-cropped or padded
+  to S2 px (`stage2_aerial_px`, else S);
+- aerial_cross.npy (N_r, S, S, 3): the same at the cross-dataset pixel size (Table 6's baseline* and C-BEV*).
 Arrays are .npy so training memory-maps them instead of decoding images every epoch.
 """
 from __future__ import annotations
@@ -22,6 +23,7 @@ import pandas as pd
 from PIL import Image, ImageFile
 from tqdm import tqdm
 
+from cbev.config import stage2_aerial_px
 from cbev.data.index import DatasetIndex
 from cbev.data.registry import entry
 from cbev.errors import DataError
@@ -210,9 +212,9 @@ def prepare_dataset(name: str, config: dict, out_dir: str | Path, threads: int =
     pano_size0 = _first_size(pano_paths[0], pano_spec)
     aerial_size0 = _first_size(aerial_paths[0], aerial_spec)
 
-    s1, (ph, pw) = sizes["aerial_px"], sizes["pano_size"]
+    s1, s2, (ph, pw) = sizes["aerial_px"], stage2_aerial_px(sizes), sizes["pano_size"]
     references["m_per_px_stage1"] = references["side_m"] / s1
-    geo2 = metric_geometry(references, sizes["stage2_m_per_px"], s1)
+    geo2 = metric_geometry(references, sizes["stage2_m_per_px"], s2)
     references["m_per_px_stage2"] = geo2["m_per_px"]
     pos = queries["pos"].to_numpy()
     for stage, scale, offset in (("stage1", s1 / references["native_px"].to_numpy(), 0.0),
@@ -223,7 +225,7 @@ def prepare_dataset(name: str, config: dict, out_dir: str | Path, threads: int =
 
     out_dir = Path(out_dir)
     arrays = {"pano": (len(queries), ph, pw), "aerial_stage1": (len(references), s1, s1),
-              "aerial_stage2": (len(references), s1, s1)}
+              "aerial_stage2": (len(references), s2, s2)}
     cross_mpp = config["prepare"]["cross_dataset_m_per_px"]
     # Every dataset gets the cross-dataset array (Table 6 uses CVUSA's and CVACT's), so that all
     # prepare jobs have the same outputs.
@@ -241,7 +243,7 @@ def prepare_dataset(name: str, config: dict, out_dir: str | Path, threads: int =
         def aerial(i: int, p: Path) -> None:
             image = _open_checked(p, aerial_spec, aerial_size0)
             mm["aerial_stage1"][i] = resize_plain(image, (s1, s1))
-            mm["aerial_stage2"][i] = resize_metric(image, side[i], sizes["stage2_m_per_px"], s1)
+            mm["aerial_stage2"][i] = resize_metric(image, side[i], sizes["stage2_m_per_px"], s2)
             mm["aerial_cross"][i] = resize_metric(image, side[i], cross_mpp, s1)
 
         _run_parallel(pano_paths, panorama, threads, f"{name} panoramas")

@@ -17,11 +17,14 @@ $defs:
     required: [aerial_px, pano_size, stage2_m_per_px]
     properties:
       aerial_px: {$ref: "#/$defs/posint", description: "side of the prepared aerials in pixels"}
+      stage2_aerial_px:
+        $ref: "#/$defs/posint"
+        description: "side of stage 2's aerials in pixels when it differs from aerial_px (stage 1's and Table 6's metric-size array keep aerial_px); unset: aerial_px"
       pano_size: {$ref: "#/$defs/size2", description: "(height, width) of the prepared panoramas in pixels"}
       stage2_m_per_px:
         type: number
         exclusiveMinimum: 0
-        description: "stage 2's aerials: resized to this many metres per pixel, then centre-cropped or padded to aerial_px"
+        description: "stage 2's aerials: resized to this many metres per pixel, then centre-cropped or padded to stage2_aerial_px (else aerial_px)"
   per_dataset_int:
     type: object
     additionalProperties: false
@@ -116,7 +119,7 @@ required: [flavour, seed, seeds, device, data_dir, datasets, synthetic, prepare,
 properties:
   flavour:
     type: string
-    enum: [synthetic, smoke, paper, synthetic_seeds]
+    enum: [synthetic, smoke, paper, synthetic_seeds, synthetic_fine]
     description: "what the run is, recorded in every result row; selects tests/expected/<flavour>.csv for `snakemake compare`"
   seed: {type: integer, minimum: 0, description: "the data's seed (the validation split) and the default run's"}
   seeds:
