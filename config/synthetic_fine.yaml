@@ -7,8 +7,8 @@
 flavour: synthetic_fine
 prepare:
   sizes:
-    vigor: {aerial_px: 64, pano_size: [64, 128], stage2_m_per_px: 0.504, stage2_aerial_px: 128}
+    vigor: {stage2_m_per_px: 0.504, stage2_aerial_px: 128}
 model:
   stage2:
-    l_B: {vigor: 13, cvusa: 16, cvact: 16}
-    n_t: {vigor: 19, cvusa: 1, cvact: 1}
+    l_B: {vigor: 13}
+    n_t: {vigor: 19}

@@ -54,8 +54,7 @@ def test_stage2_camera_pixel_is_the_same_ground_point(two_preparations):
 
 
 def test_l_a_checks_use_the_stage2_side():
-    fine = {"prepare": {"sizes": {"vigor": {"aerial_px": 64, "pano_size": [64, 128], "stage2_m_per_px": 0.504,
-                                            "stage2_aerial_px": 128}}}}
+    fine = {"prepare": {"sizes": {"vigor": {"stage2_m_per_px": 0.504, "stage2_aerial_px": 128}}}}
     config = load_config(overrides=copy.deepcopy(fine) | {"model": {"stage2": {"l_B": {"vigor": 13},
                                                                               "n_t": {"vigor": 20}}}})
     assert stage2_aerial_px(config["prepare"]["sizes"]["vigor"]) == 128
