@@ -230,7 +230,7 @@ def _localize(args: argparse.Namespace, config: dict) -> None:
         raise ConfigError("give aerial images (--aerial, VIGOR-named) or a list of them (--aerial-csv)",
                           key="aerial")
     device = resolve_device(config["device"])
-    pano = load_panorama(args.pano, tuple(sizes["pano_size"]))
+    pano = load_panorama(args.pano, tuple(sizes["pano_size"]), sizes.get("pano_band_deg"))
     results = localize(load_model(args.model, device), pano, aerials, sizes, args.heading, device,
                        pose_temperature(config))
     table = pd.DataFrame([{"aerial": str(r.aerial.path), "probability": r.probability, "score": r.score,

@@ -48,8 +48,14 @@ prepare:
   sizes:
     vigor: {aerial_px: 64, pano_size: [64, 128], stage2_m_per_px: 1.008}
     cvusa: {aerial_px: 64, pano_size: [32, 176], stage2_m_per_px: 3.18}
-    cvact: {aerial_px: 64, pano_size: [32, 176], stage2_m_per_px: 1.14}
+    cvact: {aerial_px: 64, pano_size: [32, 176], stage2_m_per_px: 1.14, pano_band_deg: 32.7}
   cross_dataset_m_per_px: 1.14   # Table 6's baseline* / C-BEV* (19.0 cm/px at paper scale)
+  # pano_band_deg (CVACT): its full panoramas cut to CVUSA's strips (+-32.7 deg about the horizon) before the
+  # resize to CVUSA's pano_size, so that Table 6's two datasets share one vertical geometry (the paper resizes
+  # the whole CVACT panorama, 2.75 x flatter than CVUSA's, which ImageNet-pretrained encoders absorb and ours
+  # from nothing do not). Measured on R15's default run with the CVACT jobs rerun (200 queries each): Table 6's
+  # baseline* against baseline R@1, CVUSA -> CVACT 57.5 against 11.0 % (whole panoramas: 4.5 against 7.0 %),
+  # CVACT -> CVUSA 63.5 against 15.5 % (5.5 against 6.0 %); CVACT-Val's stage 1, validation R@1 68.3 % (56.8 %).
 
 protocol:
   r1p_convention: sample4geo      # sample4geo: k = floor(R / 100); vigor: k = int(0.01 R) + 1

@@ -12,7 +12,7 @@ prepare:
   sizes:
     vigor: {aerial_px: 384, pano_size: [384, 768], stage2_m_per_px: 0.168}
     cvusa: {aerial_px: 384, pano_size: [140, 768], stage2_m_per_px: 0.530}
-    cvact: {aerial_px: 384, pano_size: [140, 768], stage2_m_per_px: 0.190}
+    cvact: {aerial_px: 384, pano_size: [140, 768], stage2_m_per_px: 0.190, pano_band_deg: null}  # whole panoramas
   cross_dataset_m_per_px: 0.190
 model:
   # grad_checkpointing: true fits batch 128 of ConvNeXt-B at 384 px on smaller GPUs (same results, ~1/3 slower)

@@ -3,7 +3,8 @@
 Outputs of `prepare_dataset` (one folder, built beside the target and renamed into place as a whole):
 - queries.csv / references.csv: the dataset index plus the prepared geometry
   (metres per pixel of each array, camera pixel in the stage-1 and stage-2 aerial frames);
-- pano.npy (N_q, H, W, 3) uint8: panoramas resized to `pano_size`;
+- pano.npy (N_q, H, W, 3) uint8: panoramas resized to `pano_size` (first cut to +-`pano_band_deg` of elevation
+  where that is set);
 - aerial_stage1.npy (N_r, S, S, 3): aerials resized to S px (varying metric size, as the paper's stage 1);
 - aerial_stage2.npy (N_r, S2, S2, 3): aerials resized to a fixed metric pixel size, centre-cropped or padded
   to S2 px (`stage2_aerial_px`, else S);
@@ -143,6 +144,27 @@ def resize_plain(image: Image.Image, size: tuple[int, int]) -> np.ndarray:
     return np.asarray(image.resize((size[1], size[0]), Image.Resampling.BICUBIC))
 
 
+def is_full_sphere(image: Image.Image) -> bool:
+    """Whether an equirectangular panorama spans +90 to -90 deg of elevation (width twice its height)."""
+    w, h = image.size
+    return abs(w / h - 2.0) <= 0.01
+
+
+def crop_elevation_band(image: Image.Image, band_deg: float | None) -> Image.Image:
+    """The rows of a full equirectangular panorama (+90 to -90 deg) within +-band_deg of the horizon;
+    None: the whole image."""
+    if band_deg is None:
+        return image
+    w, h = image.size
+    top, bottom = (int(round(h * (90.0 + sign * band_deg) / 180.0)) for sign in (-1, 1))
+    return image.crop((0, top, w, bottom))
+
+
+def panorama_array(image: Image.Image, size: tuple[int, int], band_deg: float | None = None) -> np.ndarray:
+    """A panorama as `prepare` stores it: cropped to +-band_deg of elevation (if given), resized to size."""
+    return resize_plain(crop_elevation_band(image, band_deg), size)
+
+
 def metric_scale(side_m: float, target_m_per_px: float) -> int:
     """Pixel count of an aerial of `side_m` metres resized to `target_m_per_px`."""
     return max(1, int(round(side_m / target_m_per_px)))
@@ -213,6 +235,7 @@ def prepare_dataset(name: str, config: dict, out_dir: str | Path, threads: int =
     aerial_size0 = _first_size(aerial_paths[0], aerial_spec)
 
     s1, s2, (ph, pw) = sizes["aerial_px"], stage2_aerial_px(sizes), sizes["pano_size"]
+    band = sizes.get("pano_band_deg")
     references["m_per_px_stage1"] = references["side_m"] / s1
     geo2 = metric_geometry(references, sizes["stage2_m_per_px"], s2)
     references["m_per_px_stage2"] = geo2["m_per_px"]
@@ -238,7 +261,12 @@ def prepare_dataset(name: str, config: dict, out_dir: str | Path, threads: int =
               for k, shape in arrays.items()}
 
         def panorama(i: int, p: Path) -> None:
-            mm["pano"][i] = resize_plain(_open_checked(p, pano_spec, pano_size0), (ph, pw))
+            image = _open_checked(p, pano_spec, pano_size0)
+            if band is not None and not is_full_sphere(image):
+                raise DataError(f"panorama is {image.size[0]} x {image.size[1]} px: prepare.sizes.{name}.pano_band_deg "
+                                f"crops full equirectangular panoramas (twice as wide as high) only", path=p,
+                                key=f"prepare.sizes.{name}.pano_band_deg")
+            mm["pano"][i] = panorama_array(image, (ph, pw), band)
 
         def aerial(i: int, p: Path) -> None:
             image = _open_checked(p, aerial_spec, aerial_size0)

@@ -21,6 +21,11 @@ $defs:
         $ref: "#/$defs/posint"
         description: "side of stage 2's aerials in pixels when it differs from aerial_px (stage 1's and Table 6's metric-size array keep aerial_px); unset: aerial_px"
       pano_size: {$ref: "#/$defs/size2", description: "(height, width) of the prepared panoramas in pixels"}
+      pano_band_deg:
+        type: [number, "null"]
+        exclusiveMinimum: 0
+        exclusiveMaximum: 90
+        description: "full equirectangular panoramas (2:1) are first cut to +-this many degrees of elevation about the horizon, then resized to pano_size; unset or null: the whole panorama"
       stage2_m_per_px:
         type: number
         exclusiveMinimum: 0
