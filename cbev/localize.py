@@ -23,7 +23,7 @@ from PIL import Image, UnidentifiedImageError
 from cbev import geo
 from cbev.config import stage2_aerial_px
 from cbev.data.dataset import roll_heading
-from cbev.data.prepare import crop_or_pad_offset, is_full_sphere, metric_scale, panorama_array, resize_metric
+from cbev.data.prepare import crop_or_pad_offset, metric_scale, panorama_array, resize_metric
 from cbev.data.vigor import ZOOM, parse_aerial_names, tile_side_m
 from cbev.errors import DataError
 from cbev.inference import bev_maps
@@ -118,13 +118,10 @@ def load_panorama(path: str | Path, pano_size: tuple[int, int], band_deg: float 
         raise DataError("panorama not found", path=path)
     image = _open_rgb(path, "panorama")
     w, h = image.size
-    if band_deg is not None and not is_full_sphere(image):
-        raise DataError(f"panorama is {w} x {h} px; the model's panoramas were cut to +-{band_deg:g} deg of "
-                        f"elevation from full equirectangular ones (twice as wide as high)", path=path)
     if abs(w / h - 2.0) > 0.05 * 2.0 and abs(w / h - pano_size[1] / pano_size[0]) > 0.05:
         raise DataError(f"panorama is {w} x {h} px; an equirectangular panorama is twice as wide as high "
                         f"(or {pano_size[1]} x {pano_size[0]} as the model's data)", path=path)
-    return panorama_array(image, tuple(pano_size), band_deg)
+    return panorama_array(image, tuple(pano_size), band_deg, path)
 
 
 def load_aerial(aerial: Aerial, m_per_px: float, out_px: int) -> tuple[np.ndarray, float, float]:

@@ -144,25 +144,24 @@ def resize_plain(image: Image.Image, size: tuple[int, int]) -> np.ndarray:
     return np.asarray(image.resize((size[1], size[0]), Image.Resampling.BICUBIC))
 
 
-def is_full_sphere(image: Image.Image) -> bool:
-    """Whether an equirectangular panorama spans +90 to -90 deg of elevation (width twice its height)."""
-    w, h = image.size
-    return abs(w / h - 2.0) <= 0.01
-
-
-def crop_elevation_band(image: Image.Image, band_deg: float | None) -> Image.Image:
-    """The rows of a full equirectangular panorama (+90 to -90 deg) within +-band_deg of the horizon;
-    None: the whole image."""
+def crop_elevation_band(image: Image.Image, band_deg: float | None, path: str | Path | None = None,
+                        key: str | None = None) -> Image.Image:
+    """The rows of a full equirectangular panorama (+90 to -90 deg, width twice its height) within
+    +-band_deg of the horizon; None: the whole image. Any other panorama is a DataError naming `path`, `key`."""
     if band_deg is None:
         return image
     w, h = image.size
+    if abs(w / h - 2.0) > 0.01:
+        raise DataError(f"panorama is {w} x {h} px: the cut to +-{band_deg:g} deg of elevation crops full "
+                        f"equirectangular panoramas (twice as wide as high) only", path=path, key=key)
     top, bottom = (int(round(h * (90.0 + sign * band_deg) / 180.0)) for sign in (-1, 1))
     return image.crop((0, top, w, bottom))
 
 
-def panorama_array(image: Image.Image, size: tuple[int, int], band_deg: float | None = None) -> np.ndarray:
-    """A panorama as `prepare` stores it: cropped to +-band_deg of elevation (if given), resized to size."""
-    return resize_plain(crop_elevation_band(image, band_deg), size)
+def panorama_array(image: Image.Image, size: tuple[int, int], band_deg: float | None = None,
+                   path: str | Path | None = None, key: str | None = None) -> np.ndarray:
+    """A panorama as `prepare` stores it: cut to +-band_deg of elevation (if given), resized to size."""
+    return resize_plain(crop_elevation_band(image, band_deg, path, key), size)
 
 
 def metric_scale(side_m: float, target_m_per_px: float) -> int:
@@ -261,12 +260,8 @@ def prepare_dataset(name: str, config: dict, out_dir: str | Path, threads: int =
               for k, shape in arrays.items()}
 
         def panorama(i: int, p: Path) -> None:
-            image = _open_checked(p, pano_spec, pano_size0)
-            if band is not None and not is_full_sphere(image):
-                raise DataError(f"panorama is {image.size[0]} x {image.size[1]} px: prepare.sizes.{name}.pano_band_deg "
-                                f"crops full equirectangular panoramas (twice as wide as high) only", path=p,
-                                key=f"prepare.sizes.{name}.pano_band_deg")
-            mm["pano"][i] = panorama_array(image, (ph, pw), band)
+            mm["pano"][i] = panorama_array(_open_checked(p, pano_spec, pano_size0), (ph, pw), band, p,
+                                           f"prepare.sizes.{name}.pano_band_deg")
 
         def aerial(i: int, p: Path) -> None:
             image = _open_checked(p, aerial_spec, aerial_size0)
