@@ -27,6 +27,8 @@ def checkout_path(relative: str) -> Path:
 
 SCHEMA_PATH = checkout_path("workflow/schemas/config.schema.yaml")
 DEFAULT_CONFIG = checkout_path("config/config.yaml")
+# Table 6 (cross-dataset): the datasets whose metric-size chain (baseline*, C-BEV*) trains on aerial_cross.
+METRIC_SIZE_DATASETS = ("cvusa", "cvact")
 
 
 def deep_merge(base: dict, overlay: dict) -> dict:
@@ -131,15 +133,19 @@ def check_consistency(config: dict, source: str = "config") -> None:
         raise ConfigError(f"stride {s2['stride']} has no channel count", path=source,
                           key="model.stage2.channels")
     for name, sizes in config["prepare"]["sizes"].items():
-        px = stage2_aerial_px(sizes)
-        l_a = px // s2["stride"]
+        # Stage 2 sees the stage-2 aerials and, in Table 6's metric-size chain, aerial_cross (aerial_px).
+        sides = {stage2_aerial_px(sizes): "stage-2 aerial"}
+        if name in METRIC_SIZE_DATASETS:
+            sides.setdefault(int(sizes["aerial_px"]), "Table 6's metric-size aerial (aerial_cross)")
         l_b, n_t = s2["l_B"][name], s2["n_t"][name]
-        if l_b > l_a:
-            raise ConfigError(f"l_B = {l_b} exceeds l_A = {l_a} (stage-2 aerial {px} px / "
-                              f"stride {s2['stride']})", path=source, key=f"model.stage2.l_B.{name}")
-        if n_t > l_a - l_b + 1:
-            raise ConfigError(f"n_t = {n_t} > l_A - l_B + 1 = {l_a - l_b + 1} (l_A = {l_a}, l_B = {l_b})",
-                              path=source, key=f"model.stage2.n_t.{name}")
+        for px, what in sides.items():
+            l_a = px // s2["stride"]
+            if l_b > l_a:
+                raise ConfigError(f"l_B = {l_b} exceeds l_A = {l_a} ({what} {px} px / stride {s2['stride']})",
+                                  path=source, key=f"model.stage2.l_B.{name}")
+            if n_t > l_a - l_b + 1:
+                raise ConfigError(f"n_t = {n_t} > l_A - l_B + 1 = {l_a - l_b + 1} (l_A = {l_a}, l_B = {l_b}) "
+                                  f"on the {what} ({px} px)", path=source, key=f"model.stage2.n_t.{name}")
 
 
 def load_config(paths: Iterable[str | Path] = (), overrides: dict | None = None,

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import pandas as pd
 
-from cbev.config import stage2_aerial_px, stage_epochs
+from cbev.config import METRIC_SIZE_DATASETS, stage2_aerial_px, stage_epochs
 
 ORIENTATIONS = ("known", "unknown")
 MAIN_TRAIN = ("vigor-same", "vigor-cross", "cvusa-main", "cvact-val")
@@ -33,7 +33,7 @@ def training_jobs(config: dict) -> pd.DataFrame:
     for train in ("vigor-same", "vigor-cross"):
         rows += [(train, "known", "stage2", v) for v in stride_variants(config)]
         rows += [(train, o, "stage2", "mindist50") for o in ORIENTATIONS]
-    for train in ("cvusa-main", "cvact-val"):
+    for train in (t for t in MAIN_TRAIN if t.split("-")[0] in METRIC_SIZE_DATASETS):
         rows += [(train, o, stage, "metric19") for o in ORIENTATIONS for stage in ("stage1", "stage2")]
     return pd.DataFrame(rows, columns=["train", "orientation", "stage", "variant"])
 

@@ -78,3 +78,20 @@ def test_stride_ablation_scales_from_the_stage2_side():
     del config["prepare"]["sizes"]["vigor"]["stage2_aerial_px"]  # the same BEV on 64-px aerials
     s2 = variant_overlay(config, "stride16", "stage2")["model"]["stage2"]
     assert (s2["l_B"]["vigor"], s2["n_t"]["vigor"]) == (3, 2)
+
+
+def test_l_a_checks_cover_table6_aerial_cross():
+    """Table 6's metric-size chain trains stage 2 on aerial_cross, which keeps aerial_px: a CVUSA BEV that fits
+    128-px stage-2 aerials but not the 64-px aerial_cross is refused, naming the key and the array; VIGOR, which
+    has no such chain, keeps its larger BEV on larger stage-2 aerials."""
+    sizes = {"prepare": {"sizes": {"cvusa": {"stage2_aerial_px": 128}}}}
+    config = load_config(overrides=copy.deepcopy(sizes) | {"model": {"stage2": {"l_B": {"cvusa": 16}}}})
+    assert stage2_aerial_px(config["prepare"]["sizes"]["cvusa"]) == 128
+    with pytest.raises(ConfigError, match=r"l_B = 20 exceeds l_A = 16 \(Table 6's metric-size aerial "
+                                          r"\(aerial_cross\) 64 px") as err:
+        load_config(overrides=copy.deepcopy(sizes) | {"model": {"stage2": {"l_B": {"cvusa": 20}}}})
+    assert err.value.key == "model.stage2.l_B.cvusa"
+    with pytest.raises(ConfigError, match=r"n_t = 3 > l_A - l_B \+ 1 = 1 .*aerial_cross") as err:
+        load_config(overrides=copy.deepcopy(sizes) | {"model": {"stage2": {"n_t": {"cvusa": 3}}}})
+    assert err.value.key == "model.stage2.n_t.cvusa"
+    load_config([REPO_ROOT / "config" / "synthetic_fine.yaml"])  # VIGOR: l_B 13, n_t 20 on 128-px aerials
