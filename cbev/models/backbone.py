@@ -18,7 +18,8 @@ def create_backbone(cfg: dict, features_only: bool = False, out_indices: tuple[i
 
     `depths` / `dims` override the architecture of timm's ConvNeXt (a small ConvNeXt without
     pretrained weights for CPU runs); `ls_init_value` its layer-scale init (timm's 1e-6 suits
-    fine-tuning; a net trained from scratch in a few minutes learns faster with 1); `grad_checkpointing` timm's
+    fine-tuning; a net trained from scratch in a few minutes learns faster with 1); `drop_path_rate` timm's
+    stochastic depth (rising linearly over the blocks to this rate); `grad_checkpointing` timm's
     activation checkpointing; `input_norm` "image" standardises each input image first (`standardise_images`);
     `instance_norm_stages` the ConvNeXt stages whose outputs get half their channels instance-normalised.
     Weights are loaded only when `pretrained` is true: from `weights_dir` when set (see `weights_file`), else
@@ -29,6 +30,8 @@ def create_backbone(cfg: dict, features_only: bool = False, out_indices: tuple[i
         kwargs["depths"] = tuple(cfg["depths"])
     if cfg.get("dims"):
         kwargs["dims"] = tuple(cfg["dims"])
+    if cfg.get("drop_path_rate"):
+        kwargs["drop_path_rate"] = float(cfg["drop_path_rate"])
     if cfg.get("ls_init_value") is not None:
         kwargs["ls_init_value"] = float(cfg["ls_init_value"])
     if features_only:

@@ -266,6 +266,7 @@ properties:
           pretrained: {type: boolean, description: "start from timm's pretrained weights (the paper: convnext_base.fb_in22k_ft_in1k_384)"}
           depths: {type: ["array", "null"], items: {$ref: "#/$defs/posint"}, minItems: 4, maxItems: 4, default: null, description: "blocks per ConvNeXt stage; null: the model's own"}
           dims: {type: ["array", "null"], items: {$ref: "#/$defs/posint"}, minItems: 4, maxItems: 4, default: null, description: "channels per ConvNeXt stage; null: the model's own"}
+          drop_path_rate: {type: number, minimum: 0, exclusiveMaximum: 1, default: 0, description: "timm's stochastic depth: a block's residual branch is dropped in training with a probability rising linearly over the blocks to this rate; 0 off"}
           ls_init_value: {type: ["number", "null"], exclusiveMinimum: 0, default: null, description: "initial layer scale of every block; null: timm's 1e-6"}
           weights_dir:
             type: ["string", "null"]
