@@ -136,7 +136,7 @@ def check_consistency(config: dict, source: str = "config") -> None:
         # Stage 2 sees the stage-2 aerials and, in Table 6's metric-size chain, aerial_cross (aerial_px).
         sides = {stage2_aerial_px(sizes): "stage-2 aerial"}
         if name in METRIC_SIZE_DATASETS:
-            sides.setdefault(int(sizes["aerial_px"]), "Table 6's metric-size aerial (aerial_cross)")
+            sides.setdefault(int(sizes["aerial_px"]), "Table 6's aerial_cross")
         l_b, n_t = s2["l_B"][name], s2["n_t"][name]
         for px, what in sides.items():
             l_a = px // s2["stride"]
@@ -144,8 +144,8 @@ def check_consistency(config: dict, source: str = "config") -> None:
                 raise ConfigError(f"l_B = {l_b} exceeds l_A = {l_a} ({what} {px} px / stride {s2['stride']})",
                                   path=source, key=f"model.stage2.l_B.{name}")
             if n_t > l_a - l_b + 1:
-                raise ConfigError(f"n_t = {n_t} > l_A - l_B + 1 = {l_a - l_b + 1} (l_A = {l_a}, l_B = {l_b}) "
-                                  f"on the {what} ({px} px)", path=source, key=f"model.stage2.n_t.{name}")
+                raise ConfigError(f"n_t = {n_t} > l_A - l_B + 1 = {l_a - l_b + 1} (l_A = {l_a}, l_B = {l_b}), "
+                                  f"{what} {px} px", path=source, key=f"model.stage2.n_t.{name}")
 
 
 def load_config(paths: Iterable[str | Path] = (), overrides: dict | None = None,

@@ -9,6 +9,8 @@ metric19 (Table 6's baseline* and C-BEV*: aerials at the cross-dataset metric pi
 """
 from __future__ import annotations
 
+import itertools
+
 import pandas as pd
 
 from cbev.config import METRIC_SIZE_DATASETS, stage2_aerial_px, stage_epochs
@@ -16,6 +18,11 @@ from cbev.config import METRIC_SIZE_DATASETS, stage2_aerial_px, stage_epochs
 ORIENTATIONS = ("known", "unknown")
 MAIN_TRAIN = ("vigor-same", "vigor-cross", "cvusa-main", "cvact-val")
 DEFAULT = "default"
+
+
+def metric_size_settings() -> list[str]:
+    """The training settings of Table 6's cross-dataset pairs (METRIC_SIZE_DATASETS), in MAIN_TRAIN's order."""
+    return [t for t in MAIN_TRAIN if split_setting(t)[0] in METRIC_SIZE_DATASETS]
 
 
 def stride_variants(config: dict) -> list[str]:
@@ -33,7 +40,7 @@ def training_jobs(config: dict) -> pd.DataFrame:
     for train in ("vigor-same", "vigor-cross"):
         rows += [(train, "known", "stage2", v) for v in stride_variants(config)]
         rows += [(train, o, "stage2", "mindist50") for o in ORIENTATIONS]
-    for train in (t for t in MAIN_TRAIN if t.split("-")[0] in METRIC_SIZE_DATASETS):
+    for train in metric_size_settings():
         rows += [(train, o, stage, "metric19") for o in ORIENTATIONS for stage in ("stage1", "stage2")]
     return pd.DataFrame(rows, columns=["train", "orientation", "stage", "variant"])
 
@@ -76,7 +83,7 @@ def evaluation_jobs(config: dict) -> pd.DataFrame:
     for train in ("vigor-same", "vigor-cross"):
         rows += [(3, train, train, "known", v, True) for v in stride_variants(config)]
         rows += [(7, train, train, o, "mindist50", True) for o in ORIENTATIONS]
-    for train, test in (("cvusa-main", "cvact-val"), ("cvact-val", "cvusa-main")):
+    for train, test in itertools.permutations(metric_size_settings(), 2):
         for o in ORIENTATIONS:
             rows += [(6, train, test, o, DEFAULT, False), (6, train, test, o, "metric19", True)]
     return pd.DataFrame(rows, columns=["table", "train", "test", "orientation", "variant", "stage2"])

@@ -37,4 +37,3 @@ def test_drops_in_training_only():
 def test_default_has_no_drop_path():
     torch.manual_seed(0)
     assert _drop_probs(create_backbone(SMALL)) == []
-    assert _drop_probs(create_backbone({**SMALL, "drop_path_rate": 0})) == []

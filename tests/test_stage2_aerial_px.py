@@ -1,6 +1,6 @@
 """`prepare.sizes.<dataset>.stage2_aerial_px`: stage 2's aerials at their own side in pixels. The stage-2 array
-and its geometry follow it, stage 1's and Table 6's arrays keep `aerial_px`, and the l_A checks and the stride
-ablation's geometry use the stage-2 side."""
+and its geometry follow it, stage 1's and Table 6's arrays keep `aerial_px`, and the l_A checks (for CVUSA and
+CVACT also on `aerial_px`, Table 6's aerial_cross) and the stride ablation's geometry use the stage-2 side."""
 import copy
 
 import numpy as np
@@ -85,13 +85,13 @@ def test_l_a_checks_cover_table6_aerial_cross():
     128-px stage-2 aerials but not the 64-px aerial_cross is refused, naming the key and the array; VIGOR, which
     has no such chain, keeps its larger BEV on larger stage-2 aerials."""
     sizes = {"prepare": {"sizes": {"cvusa": {"stage2_aerial_px": 128}}}}
-    config = load_config(overrides=copy.deepcopy(sizes) | {"model": {"stage2": {"l_B": {"cvusa": 16}}}})
+    config = load_config(overrides=copy.deepcopy(sizes))  # the default l_B 16 fits both sides
     assert stage2_aerial_px(config["prepare"]["sizes"]["cvusa"]) == 128
-    with pytest.raises(ConfigError, match=r"l_B = 20 exceeds l_A = 16 \(Table 6's metric-size aerial "
-                                          r"\(aerial_cross\) 64 px") as err:
+    with pytest.raises(ConfigError, match=r"l_B = 20 exceeds l_A = 16 \(Table 6's aerial_cross 64 px") as err:
         load_config(overrides=copy.deepcopy(sizes) | {"model": {"stage2": {"l_B": {"cvusa": 20}}}})
     assert err.value.key == "model.stage2.l_B.cvusa"
-    with pytest.raises(ConfigError, match=r"n_t = 3 > l_A - l_B \+ 1 = 1 .*aerial_cross") as err:
+    with pytest.raises(ConfigError, match=r"n_t = 3 > l_A - l_B \+ 1 = 1 \(l_A = 16, l_B = 16\), "
+                                          r"Table 6's aerial_cross 64 px") as err:
         load_config(overrides=copy.deepcopy(sizes) | {"model": {"stage2": {"n_t": {"cvusa": 3}}}})
     assert err.value.key == "model.stage2.n_t.cvusa"
-    load_config([REPO_ROOT / "config" / "synthetic_fine.yaml"])  # VIGOR: l_B 13, n_t 20 on 128-px aerials
+    load_config([REPO_ROOT / "config" / "synthetic_fine.yaml"])  # VIGOR: l_B 13, n_t 19 on 128-px aerials
