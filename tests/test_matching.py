@@ -150,6 +150,33 @@ def test_pairwise_and_candidates_equal_conv2d(l_A, l_B, n_t, n_theta, c, kernel)
     _assert_close(correlate_pairwise(spectra, tmpl), pair)
 
 
+@pytest.mark.parametrize("l_A,l_B,n_t,n_theta,c", [(20, 9, 11, 1, 3), (20, 9, 11, 16, 3), (12, 12, 1, 4, 2)])
+@pytest.mark.parametrize("idx", [[[3, 0, 1], [1, 0, 3], [0, 3, 1]],              # a union of 3 of the 4 aerials
+                                 [[0, 1, 2, 3], [3, 2, 1, 0], [1, 0, 3, 2]]])    # every aerial
+def test_candidates_covering_the_database_are_scored_as_one_union(l_A, l_B, n_t, n_theta, c, idx, monkeypatch):
+    """Candidates whose union is at most _UNION_FACTOR x K rows go through correlate_pairwise on that union (the
+    evaluation's case: nearly every aerial reranked); the result is the brute-force reference's, as the per-query
+    GEMMs' is."""
+    from cbev.models import matching
+
+    f_aerial, f_bev, mask = _maps(2, 3, c, l_A, l_B, a=4)
+    templates, _ = rotate_templates(f_bev, mask, n_theta)
+    idx = torch.tensor(idx)
+    ref = torch.stack([torch.stack([_reference(f_aerial[a], templates[q], l_B, n_t) for a in idx[q].tolist()])
+                       for q in range(3)])  # (Q, K, n_theta, n_t, n_t)
+    spectra = aerial_spectrum(f_aerial, l_B, n_t)
+    tmpl = template_spectrum(f_bev, mask, n_theta, l_A, n_t, kernel="torch")
+    calls = []
+    pairwise = matching.correlate_pairwise
+    monkeypatch.setattr(matching, "correlate_pairwise", lambda a, t: calls.append(len(a)) or pairwise(a, t))
+    union = correlate_candidates(spectra, tmpl, index=idx)
+    assert calls == [len(set(idx.flatten().tolist()))]  # the union path ran, on the union's rows
+    _assert_close(union, ref)
+    monkeypatch.setattr(matching, "_UNION_FACTOR", 0.0)  # the per-query GEMMs
+    _assert_close(correlate_candidates(spectra, tmpl, index=idx), ref)
+    assert len(calls) == 1
+
+
 @pytest.mark.parametrize("n_t", [8, 1])
 def test_evaluation_spectra_in_chunks_equal_the_whole(n_t):
     """The evaluation's database spectra, built chunk by chunk into one tensor (as on a GPU), are the whole."""

@@ -438,6 +438,10 @@ def _inverse(prod: Tensor, g: MatchGeometry) -> Tensor:
 # allocator then recycles its buffers instead of mapping fresh zeroed pages for each (which costs as much
 # as the arithmetic here), while each per-frequency GEMM keeps enough rows. GPUs take the work whole.
 _CPU_CHUNK_BYTES = 16 * 2**20
+# correlate_candidates scores the union of a chunk's candidates all against all when it holds at most this many
+# times the candidates of one query (a tenth more work at most, in GEMMs that run faster: 1.1 x with 16
+# rotations, 15 x with one, measured on the synthetic VIGOR sizes).
+_UNION_FACTOR = 1.1
 
 
 def _chunks(total: int, bytes_per_unit: int, device: torch.device) -> list[tuple[int, int]]:
@@ -507,6 +511,17 @@ def correlate_candidates(aerial: AerialSpectra, template: TemplateSpectra, index
         rows = index.reshape(-1) if index is not None else torch.arange(q * k, device="cpu")
         vol = _match_native(data, rows, torch.arange(q, device="cpu").repeat_interleave(k), template)
         return vol.reshape(q, k, nth, g.n_t, g.n_t)
+
+    if index is not None:
+        rows, where = torch.unique(index, return_inverse=True)
+        if rows.numel() <= _UNION_FACTOR * k:
+            # The candidates cover most of what the chunk's queries touch (a small database, nearly all of it
+            # reranked): score the union all against all, a few large GEMMs instead of a small one per query
+            # (with one rotation 12-17 x faster, measured), and pick each query's candidates.
+            if rows.numel() < aerial.batch_shape[0]:
+                aerial = AerialSpectra(_take(aerial.data, rows), g, aerial.channels)
+            whole = correlate_pairwise(aerial, template)
+            return whole[torch.arange(q, device=where.device)[:, None], where]
 
     def block(i: int, j: int) -> Tensor:
         return _take(aerial.data, index[:, i:j]) if index is not None else aerial.data[:, i:j]
