@@ -491,7 +491,8 @@ def correlate_candidates(aerial: AerialSpectra, template: TemplateSpectra, index
     """Each query against its own candidates -> (Q, K, n_theta, n_t, n_t).
 
     aerial has batch shape (Q, K) (the candidates of each query), or, with index (Q, K) of aerial rows,
-    batch shape (A,): a database whose candidates are gathered chunk by chunk (no full copy).
+    batch shape (A,): a database whose candidates are gathered chunk by chunk (no full copy), or, where the
+    candidates' union is at most _UNION_FACTOR x K rows, scored as that union by `correlate_pairwise`.
     """
     g = _check_pair(aerial, template)
     q, nth = len(template), template.n_theta
@@ -515,9 +516,8 @@ def correlate_candidates(aerial: AerialSpectra, template: TemplateSpectra, index
     if index is not None:
         rows, where = torch.unique(index, return_inverse=True)
         if rows.numel() <= _UNION_FACTOR * k:
-            # The candidates cover most of what the chunk's queries touch (a small database, nearly all of it
-            # reranked): score the union all against all, a few large GEMMs instead of a small one per query
-            # (with one rotation 12-17 x faster, measured), and pick each query's candidates.
+            # Nearly the same candidates for every query (a small database, almost all of it reranked): score
+            # their union all against all, and pick each query's candidates (see _UNION_FACTOR).
             if rows.numel() < aerial.batch_shape[0]:
                 aerial = AerialSpectra(_take(aerial.data, rows), g, aerial.channels)
             whole = correlate_pairwise(aerial, template)
