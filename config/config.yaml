@@ -153,8 +153,9 @@ train:
   # VIGOR's stage 1 from its pretraining (see pretrain.stages), 10 epochs: validation R@1 by panorama 14.4,
   # 15.2, 15.2 % over the last three (from nothing it took 16 epochs to reach 6.4 %, 7.2 at best).
   # CVUSA's and CVACT's from scratch, until their validation R@1 stops rising: CVACT-Val
-  # validation R@1 6.2 % after 6 epochs, 19.3 % after 10, 38.7 % after 16 (37.9 % at epoch 13). CVUSA needs 32:
-  # after 16 epochs 2.8 % and rising (1.6 % at epoch 13); after 32, 6.7 % (7.5 % at epoch 26).
+  # validation R@1 6.2 % after 6 epochs, 19.3 % after 10, 38.7 % after 16 (37.9 % at epoch 13). CVUSA needs 44:
+  # with 32 its validation R@1 (254 queries) still rose by 15 % of its value over the last fifth (13.4 -> 15.7 %
+  # over epochs 26-32); with 44, 16.1 -> 17.3 % over epochs 36-44 (7 %: it has stopped rising).
   # On VIGOR it trains on north-up pairs (rotate_augmentation; the paper turns both views by k x 90 deg and
   # flips them): with the augmentation it does not even fit its training pairs (median rank of a training
   # query's positive among its city's 256 aerials 90 after 10 epochs, 2 without after 12; validation the same,
@@ -163,8 +164,10 @@ train:
   # R@1 is flat on VIGOR and CVUSA, so 8 epochs: VIGOR same-area 0.0-1.3 % over 16 epochs (0.65 % at 8 and at 16;
   # 308 queries), CVUSA 0.4-2.4 % over 32 (0.8 % at 8, 1.6 % at 32; 254 queries); CVACT-Val still rises after 8
   # (1.2 % at 5, 3.3 % at 8, 4.1 % at 12, 3.7 % at 16; 243 queries), so 16. VIGOR same-area from its
-  # pretrained known twin: 9.1, 10.6, 11.0, 10.6 % over epochs 5-8 (264 queries).
-  stage1: {epochs: {vigor: 10, cvusa: 32, cvact: 16}, unknown_epochs: {vigor: 8, cvusa: 8, cvact: 16},
+  # pretrained known twin, 264 queries: with 8 epochs 10.6 -> 12.5 % over epochs 6-8 (a rise of 15 %), with 12
+  # 11.7 -> 13.6 % over 10-12 (14 %), with 16 13.3 -> 12.1 % over 13-16: a plateau, so vigor-same trains 16.
+  stage1: {epochs: {vigor: 10, cvusa: 44, cvact: 16},
+           unknown_epochs: {vigor: 8, vigor-same: 16, cvusa: 8, cvact: 16},
            random_epochs: 3, batch_size: 32, lr: 1.0e-3, weight_decay: 0.01, warmup_epochs: 1,
            mining_every: 2, label_smoothing: 0.1, temperature: 0.2, min_distance_m: 0.0,
            checkpoint_every: 20, rotate_augmentation: {vigor: false, cvusa: true, cvact: true}}

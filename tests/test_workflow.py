@@ -284,7 +284,7 @@ def test_trainings_heading_the_longest_chains_come_first():
     for model, b in trains.items():
         assert int(b.get("priority", 0)) == longest(model), model
     top = max(trains, key=lambda m: int(trains[m]["priority"]))
-    assert "/cvusa-main/known/stage1/" in top  # 32 + 32 stage-1 epochs, then C-BEV's 10
+    assert "/cvusa-main/known/stage1/" in top  # its 44 stage-1 epochs lead the longest chain
     ahead = [int(b.get("priority", 0)) for b in blocks
              if b["rule"] in ("synthesize", "prepare_dataset", "synthesize_pretrain_world", "prepare_pretrain_world",
                               "pretrain")]
