@@ -280,6 +280,16 @@ def _claims(args: argparse.Namespace, config: dict) -> None:
     print(claims.summary_line(frame))
 
 
+@command("baselines")
+def _baselines(args: argparse.Namespace, config: dict) -> None:
+    from cbev.report import baselines
+    from cbev.report.training_logs import read_training_logs
+
+    frame = baselines.write_baselines(read_training_logs(args.logs), config["claims"]["fair_baseline"],
+                                      args.out_md, args.out_csv)
+    print(baselines.summary_line(frame))
+
+
 @command("update-expected")
 def _update_expected(args: argparse.Namespace, config: dict) -> None:
     from cbev.report import compare
@@ -434,6 +444,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help="result CSVs (results/data/table*.csv; with several seeds also the per-seed "
                         "results/eval/.../seedN.csv)")
     p.add_argument("--out-md", required=True, help="the report (summary line, then one row per claim)")
+    p.add_argument("--out-csv", required=True, help="the same rows as CSV, machine-readable")
+    p = sub.add_parser("baselines", parents=[common],
+                       help="has each stage-1 training (the baseline) stopped rising? STOPPED, RISING or N/A each")
+    p.add_argument("--logs", nargs="+", required=True,
+                   help="the stage-1 trainings' log.csv files (results/models/<setting>/<orientation>/stage1/"
+                        "<variant>/seed<N>/log.csv)")
+    p.add_argument("--out-md", required=True, help="the report (summary line, then one row per training)")
     p.add_argument("--out-csv", required=True, help="the same rows as CSV, machine-readable")
     p = sub.add_parser("config-doc", parents=[common],
                        help="the reference of every configuration key (config/README.md) from the schema")

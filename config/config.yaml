@@ -219,3 +219,6 @@ claims:
   heading_deg: 15.0                     # Table 4: median heading error (unknown orientation) < this
   mindist_relative_change: 0.25         # Table 7: |median error at 50 m - at 0 m| < this x at 0 m
   sd_factor: 2.0                        # several seeds: a mean difference must exceed this many sd
+  # The fair-baseline rule (`snakemake baselines`, tables/baselines.md): over the last fifth of its epochs a
+  # stage-1 training's validation R@1 rises by less than a tenth of its last value.
+  fair_baseline: {last_fraction: 0.2, max_rise: 0.1}

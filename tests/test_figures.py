@@ -21,7 +21,8 @@ from cbev.report.figures.bev_illustration import pca3
 from cbev.report.figures.dataset_maps import draw_dataset_maps, query_roles
 from cbev.report.figures.inference import bev_stages, pose_examples, rerank_examples
 from cbev.report.figures.summary_bars import draw_summary_bars, measured_r1, published_r1
-from cbev.report.figures.training_curves import draw_training_curves, read_training_logs
+from cbev.report.figures.training_curves import draw_training_curves
+from cbev.report.training_logs import read_training_logs
 from cbev.report.published import load_published
 from cbev.results import RESULT_COLUMNS
 from cbev.models.factory import build_model, embed

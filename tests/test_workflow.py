@@ -154,6 +154,7 @@ PRETRAIN_RULES = ("synthesize_pretrain_world", "prepare_pretrain_world", "pretra
      {"render_table"}),
     ("table5", {"synthesize", "prepare_dataset", "side_lengths", "render_table", "table5"}, {"train"}),
     ("prepare", {"synthesize", "prepare_dataset", "prepare"}, {"train", "evaluate"}),
+    ("baselines", {"synthesize", "prepare_dataset", "aerial_digests", "train", *PRETRAIN_RULES}, {"evaluate"}),
     ("unseen_cities", {"synthesize", "prepare_dataset", "train", "evaluate_unseen_cities", *PRETRAIN_RULES},
      {"evaluate", "render_table"}),
 ])
@@ -179,6 +180,7 @@ def test_seeds_flavour_runs_every_job_once_per_seed():
     three = _planned_jobs("tables", extra=["--configfile", "config/synthetic_seeds.yaml"])
     assert three["train"] == 3 * one["train"] and three["evaluate"] == 3 * one["evaluate"]
     assert three["render_table"] == one["render_table"]  # one table each, mean ± std over the seeds
+    assert one["baselines"] == three["baselines"] == 1 and one["claims"] == 1
 
 
 def test_paper_evaluations_ask_for_the_memory_their_references_need(tiny_datasets, tmp_path):

@@ -247,6 +247,11 @@ def training_logs(wildcards):
     return list(dict.fromkeys(paths))
 
 
+def stage1_logs(wildcards):
+    """log.csv of every stage-1 training of the grid (the baselines), once each."""
+    return [p for p in training_logs(wildcards) if "/stage1/" in p]
+
+
 def has_reference():
     """Whether `compare` has something to compare against for this flavour."""
     return config["flavour"] == "paper" or Path(f"tests/expected/{config['flavour']}.csv").exists()

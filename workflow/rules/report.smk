@@ -129,6 +129,7 @@ rule tables:
     input:
         expand("tables/table{n}.{ext}", n=sorted(TABLES), ext=["md", "tex"]),
         "tables/claims.md",
+        "tables/baselines.md",
         rules.figures.input,
 
 
@@ -211,6 +212,26 @@ rule claims:
     shell:
         "python -m cbev claims --results {input.tables:q} {input.runs:q} --out-md {output.md:q} "
         "--out-csv {output.csv:q} --config-json {params.cfg:q} > {log:q} 2>&1"
+
+
+# `snakemake baselines`: has every stage-1 training of the grid stopped rising on its validation
+# (claims.fair_baseline; cbev/report/baselines.py)? Read off the trainings' log.csv files.
+rule baselines:
+    input:
+        stage1_logs,
+    output:
+        md=report("tables/baselines.md", category="Claims"),
+        csv="tables/baselines.csv",
+    log:
+        "logs/baselines.log",
+    localrule: True
+    conda:
+        ENV
+    params:
+        cfg=cfg_json("claims"),
+    shell:
+        "python -m cbev baselines --logs {input:q} --out-md {output.md:q} --out-csv {output.csv:q} "
+        "--config-json {params.cfg:q} > {log:q} 2>&1"
 
 
 # `snakemake update_expected`: accept the current numbers as this flavour's expected ones (review

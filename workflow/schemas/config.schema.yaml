@@ -411,7 +411,7 @@ properties:
   claims:
     type: object
     additionalProperties: false
-    required: [position_fraction_of_centre, heading_deg, mindist_relative_change, sd_factor]
+    required: [position_fraction_of_centre, heading_deg, mindist_relative_change, sd_factor, fair_baseline]
     description: thresholds of `snakemake claims` (tables/claims.md), the choices in the paper's claims
     properties:
       position_fraction_of_centre:
@@ -430,3 +430,18 @@ properties:
         type: number
         minimum: 0
         description: "several seeds: a claim holds only where the mean margin (paired by seed) exceeds this many standard deviations over the seeds"
+      fair_baseline:
+        type: object
+        additionalProperties: false
+        required: [last_fraction, max_rise]
+        description: "the fair-baseline rule of `snakemake baselines` (tables/baselines.md): a stage-1 training has stopped rising when its validation R@1 rises over the last `last_fraction` of its epochs by less than `max_rise` of its last value"
+        properties:
+          last_fraction:
+            type: number
+            exclusiveMinimum: 0
+            maximum: 1
+            description: "the share of a training's last epochs the rule looks at (at least one epoch)"
+          max_rise:
+            type: number
+            minimum: 0
+            description: "the largest rise over that window, as a fraction of the last validation R@1, of a baseline that has stopped rising"

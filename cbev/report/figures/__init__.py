@@ -79,7 +79,8 @@ def make_figure(name: str, config: dict, out: str | Path, *, published: str | Pa
 
         fig = bev_figure(one_prepared(), need(stage2, "--stage2"), benchmark, orientation, config)
     elif name == "training_curves":
-        from cbev.report.figures.training_curves import draw_training_curves, read_training_logs
+        from cbev.report.figures.training_curves import draw_training_curves
+        from cbev.report.training_logs import read_training_logs
 
         fig = draw_training_curves(read_training_logs(need(logs, "--logs")))
     else:
