@@ -42,23 +42,28 @@ def test_each_curve_is_judged_by_its_last_fifth(tmp_path):
         plant(tmp_path, "vigor-cross", "unknown", "stage1", [3, 2, 5, 6, 4, 1, 2, 4.0, 3.5, 2.0]),  # falls
         plant(tmp_path, "cvact-val", "known", "stage1", None),                                    # no validation
         plant(tmp_path, "cvact-val", "unknown", "stage1", [4.0]),                                 # one epoch
-        plant(tmp_path, "cvusa-main", "known", "stage1", [1, 2, 3, 4, 5], seed=1),               # +1 of 5
-        plant(tmp_path, "cvusa-main", "known", "stage1", [1, 2, 3, 5, 5], seed=2),               # flat at the end
+        plant(tmp_path, "cvusa-main", "known", "stage1", [1, 2, 3, 4, 5, 6, 7, 9, 9, 9], seed=1),   # flat at the end
+        plant(tmp_path, "cvusa-main", "known", "stage1", [1, 2, 3, 4, 5, 6, 7, 8.5, 8.8, 8.9], seed=2),  # +0.4
         plant(tmp_path, "cvusa-main", "known", "stage2", [1, 2, 3, 4, 5]),                        # C-BEV: not judged
     ]
     frame = judge_baselines(read_training_logs(logs), RULE["last_fraction"], RULE["max_rise"])
-    assert list(frame.columns) == list(COLUMNS) and len(frame) == 9
+    assert list(frame.columns) == list(COLUMNS) and len(frame) == 9 + 1   # one mean over cvusa-main's 3 seeds
+    cvusa = frame[(frame["train"] == "cvusa-main") & (frame["orientation"] == "known")]
+    assert cvusa["seed"].tolist() == ["0", "1", "2", "mean"] and list(cvusa.index) == [2, 3, 4, 5]  # sorted by job
     got = {(r.train, r.orientation, r.seed): r for r in frame.itertuples()}
-    rising = got[("cvusa-main", "known", 0)]
+    rising = got[("cvusa-main", "known", "0")]
     assert (rising.status, rising.epochs, rising.from_epoch, rising.r1_from, rising.r1_last) == ("RISING", 10, 8, 8, 10)
     assert rising.rise == pytest.approx(2.0) and rising.rise_of_last == pytest.approx(0.2)
-    plateau = got[("vigor-same", "known", 0)]
+    plateau = got[("vigor-same", "known", "0")]
     assert plateau.status == "STOPPED" and plateau.rise == pytest.approx(0.5) and plateau.r1_max == 13
-    assert got[("vigor-same", "unknown", 0)].status == "RISING"      # a rise of exactly a tenth is not less
-    assert got[("vigor-cross", "known", 0)].status == "STOPPED"       # flat at zero
-    assert got[("vigor-cross", "unknown", 0)].status == "STOPPED"     # 4.0 -> 2.0
-    assert got[("cvact-val", "known", 0)].status == "N/A" and got[("cvact-val", "unknown", 0)].status == "N/A"
-    assert got[("cvusa-main", "known", 1)].status == "RISING" and got[("cvusa-main", "known", 2)].status == "STOPPED"
+    assert got[("vigor-same", "unknown", "0")].status == "RISING"      # a rise of exactly a tenth is not less
+    assert got[("vigor-cross", "known", "0")].status == "STOPPED"       # flat at zero
+    assert got[("vigor-cross", "unknown", "0")].status == "STOPPED"     # 4.0 -> 2.0
+    assert got[("cvact-val", "known", "0")].status == "N/A" and got[("cvact-val", "unknown", "0")].status == "N/A"
+    assert [got[("cvusa-main", "known", seed)].status for seed in "12"] == ["STOPPED", "STOPPED"]
+    # The mean curve of the three seeds: 8.5 at epoch 8, 9.3 at 10, a rise of 0.8 against a tenth of 9.3.
+    mean = got[("cvusa-main", "known", "mean")]
+    assert (mean.r1_from, mean.r1_last, mean.status) == (pytest.approx(8.5), pytest.approx(9.3), "STOPPED")
 
 
 def test_a_looser_rule_lets_a_slow_rise_pass(tmp_path):

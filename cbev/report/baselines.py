@@ -24,34 +24,52 @@ def window_start(epochs: int, last_fraction: float) -> int:
     return epochs - max(1, round(epochs * last_fraction))
 
 
+def _judge(key: dict, curve: pd.Series, last_fraction: float, max_rise: float) -> dict:
+    """One row of COLUMNS for the validation R@1 `curve` (indexed by epoch) of one training (or a mean)."""
+    epochs = int(curve.index.max())
+    start = window_start(epochs, last_fraction)
+    row = dict(key, epochs=epochs, from_epoch=start, r1_from=curve.get(start, float("nan")),
+               r1_last=curve.get(epochs, float("nan")), r1_max=curve.max())
+    if start < 1 or pd.isna(row["r1_from"]) or pd.isna(row["r1_last"]):
+        return dict(row, rise=float("nan"), rise_of_last=float("nan"), status="N/A")
+    rise = row["r1_last"] - row["r1_from"]
+    stopped = rise <= 0 or rise < max_rise * row["r1_last"]
+    return dict(row, rise=rise, rise_of_last=rise / row["r1_last"] if row["r1_last"] > 0 else float("nan"),
+                status="STOPPED" if stopped else "RISING")
+
+
 def judge_baselines(logs: pd.DataFrame, last_fraction: float, max_rise: float) -> pd.DataFrame:
-    """One row per stage-1 training job of `logs` (as cbev.report.training_logs reads them), in COLUMNS."""
-    rows = []
+    """One row per stage-1 training job of `logs` (as cbev.report.training_logs reads them), in COLUMNS; where
+    a setting has several seeds, one more row (seed "mean") judges the mean of their curves, epoch by epoch."""
     stage1 = logs[logs["stage"] == "stage1"]
     if stage1.empty:
         raise DataError("no stage-1 training logs given", key="--logs")
-    for key, job in stage1.groupby(list(JOB), sort=True):
-        job = job.sort_values("epoch")
-        epochs = int(job["epoch"].max())
-        start = window_start(epochs, last_fraction)
-        r1 = job.set_index("epoch")["val_r1"]
-        row = dict(zip(JOB, key), epochs=epochs, from_epoch=start, r1_from=r1.get(start, float("nan")),
-                   r1_last=r1.get(epochs, float("nan")), r1_max=r1.max())
-        if start < 1 or pd.isna(row["r1_from"]) or pd.isna(row["r1_last"]):
-            row.update(rise=float("nan"), rise_of_last=float("nan"), status="N/A")
-        else:
-            rise = row["r1_last"] - row["r1_from"]
-            stopped = rise <= 0 or rise < max_rise * row["r1_last"]
-            row.update(rise=rise, rise_of_last=rise / row["r1_last"] if row["r1_last"] > 0 else float("nan"),
-                       status="STOPPED" if stopped else "RISING")
-        rows.append(row)
-    return pd.DataFrame(rows, columns=list(COLUMNS))
+    rows = [_judge(dict(zip(JOB, key)), job.set_index("epoch")["val_r1"].sort_index(), last_fraction, max_rise)
+            for key, job in stage1.groupby(list(JOB), sort=True)]
+    setting = list(JOB[:-1])
+    for key, jobs in stage1.groupby(setting, sort=True):
+        if jobs["seed"].nunique() > 1:
+            # Epochs every seed logged; a seed without validation makes the mean N/A.
+            curves = jobs.pivot_table(index="epoch", columns="seed", values="val_r1", aggfunc="first", dropna=False)
+            mean = curves.mean(axis=1, skipna=False).dropna() if len(curves.columns) == jobs["seed"].nunique() \
+                else pd.Series(dtype=float)
+            if mean.empty:
+                mean = pd.Series([float("nan")], index=[int(jobs["epoch"].max())])
+            rows.append(_judge(dict(zip(setting, key), seed="mean"), mean, last_fraction, max_rise))
+    frame = pd.DataFrame(rows, columns=list(COLUMNS))
+    order = frame["seed"].map(lambda seed: float("inf") if seed == "mean" else float(seed))
+    frame = frame.assign(_order=order).sort_values([*setting, "_order"], kind="stable").drop(columns="_order")
+    return frame.assign(seed=frame["seed"].astype(str)).reset_index(drop=True)
 
 
 def summary_line(frame: pd.DataFrame) -> str:
-    counts = frame["status"].value_counts()
-    return (f"baselines: {counts.get('STOPPED', 0)} STOPPED, {counts.get('RISING', 0)} RISING, "
-            f"{counts.get('N/A', 0)} N/A ({len(frame)} stage-1 trainings)")
+    def counts(rows: pd.DataFrame) -> str:
+        n = rows["status"].value_counts()
+        return ", ".join(f"{n.get(status, 0)} {status}" for status in STATUSES)
+
+    runs, means = frame[frame["seed"] != "mean"], frame[frame["seed"] == "mean"]
+    line = f"baselines: {counts(runs)} ({len(runs)} stage-1 trainings)"
+    return line + (f"; the mean curves over seeds: {counts(means)} ({len(means)} settings)" if len(means) else "")
 
 
 def render_markdown(frame: pd.DataFrame, last_fraction: float, max_rise: float) -> str:
@@ -65,7 +83,8 @@ def render_markdown(frame: pd.DataFrame, last_fraction: float, max_rise: float) 
             f"A baseline (stage 1) has stopped rising when its validation R@1 rises over the last {last_fraction:.0%} "
             f"of its epochs (from the epoch named to the last) by less than {max_rise:.0%} of its last value "
             "(`claims.fair_baseline`). Validation R@1 in %, on the validation queries the training logs "
-            "(`log.csv`); the model kept is the last epoch's whatever its curve.\n\n"
+            "(`log.csv`); the model kept is the last epoch's whatever its curve. With several seeds, the rows of "
+            "seed `mean` judge the mean of a setting's curves over its seeds, epoch by epoch.\n\n"
             + shown.to_markdown(index=False) + "\n")
 
 
