@@ -166,6 +166,7 @@ train:
   # (1.2 % at 5, 3.3 % at 8, 4.1 % at 12, 3.7 % at 16; 243 queries), so 16. VIGOR same-area from its
   # pretrained known twin, 264 queries: with 8 epochs 10.6 -> 12.5 % over epochs 6-8 (a rise of 15 %), with 12
   # 11.7 -> 13.6 % over 10-12 (14 %), with 16 13.3 -> 12.1 % over 13-16: a plateau, so vigor-same trains 16.
+  # (Overlays merge maps key by key: one that sets unknown_epochs.vigor must set vigor-same too, or one number.)
   stage1: {epochs: {vigor: 10, cvusa: 44, cvact: 16},
            unknown_epochs: {vigor: 8, vigor-same: 16, cvusa: 8, cvact: 16},
            random_epochs: 3, batch_size: 32, lr: 1.0e-3, weight_decay: 0.01, warmup_epochs: 1,

@@ -65,8 +65,9 @@ def test_unknown_orientation_from_its_known_twin_runs_unknown_epochs(training_wo
     """`unknown_epochs` counts the epochs of an unknown-orientation training that starts from a known model;
     one that starts from nothing keeps `epochs`."""
     overlay = json.loads(json.dumps(training_world.overlay))
-    overlay["train"]["stage1"] = {**overlay["train"]["stage1"], "epochs": 2, "unknown_epochs": {"vigor": 3, "cvusa": 1,
-                                                                                                  "cvact": 1}}
+    # Maps merge key by key: the default's `vigor-same` key would outrank a `vigor` one, so name it too.
+    overlay["train"]["stage1"] = {**overlay["train"]["stage1"], "epochs": 2,
+                                  "unknown_epochs": {"vigor": 3, "vigor-same": 3, "cvusa": 1, "cvact": 1}}
     config = load_config([SMOKE_CONFIG], overrides=overlay)
 
     def epochs(run) -> list[str]:
