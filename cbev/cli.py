@@ -323,6 +323,12 @@ def _conda_env(args: argparse.Namespace, config: dict) -> None:
     print(f"{args.out}: the conda environment of {args.lock}")
 
 
+def _report_outputs(parser: argparse.ArgumentParser, row: str) -> None:
+    """--out-md and --out-csv of a report with one row per `row` (claims, baselines)."""
+    parser.add_argument("--out-md", required=True, help=f"the report (summary line, then one row per {row})")
+    parser.add_argument("--out-csv", required=True, help="the same rows as CSV, machine-readable")
+
+
 def build_parser() -> argparse.ArgumentParser:
     from cbev.data.registry import names
     from cbev.report.table_specs import TABLES
@@ -438,17 +444,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--exit-zero", action="store_true", help="exit 0 when the comparison fails (errors still 2)")
     p.add_argument("--check", default=None, metavar="REPORT_CSV",
                    help="only read a written compare.csv: exit 1 if anything in it fails")
-    for name, help_, inputs, input_help, row in (
-            ("claims", "the paper's claims against our results: HOLDS, FAILS or N/A each", "--results",
-             "result CSVs (results/data/table*.csv; with several seeds also the per-seed results/eval/.../seedN.csv)",
-             "claim"),
-            ("baselines", "has each stage-1 training (the baseline) stopped rising? STOPPED, RISING or N/A each",
-             "--logs", "the stage-1 trainings' log.csv files (results/models/<setting>/<orientation>/stage1/"
-             "<variant>/seed<N>/log.csv)", "training")):
-        p = sub.add_parser(name, parents=[common], help=help_)
-        p.add_argument(inputs, nargs="+", required=True, help=input_help)
-        p.add_argument("--out-md", required=True, help=f"the report (summary line, then one row per {row})")
-        p.add_argument("--out-csv", required=True, help="the same rows as CSV, machine-readable")
+    p = sub.add_parser("claims", parents=[common],
+                       help="the paper's claims against our results: HOLDS, FAILS or N/A each")
+    p.add_argument("--results", nargs="+", required=True,
+                   help="result CSVs (results/data/table*.csv; with several seeds also the per-seed "
+                        "results/eval/.../seedN.csv)")
+    _report_outputs(p, "claim")
+    p = sub.add_parser("baselines", parents=[common],
+                       help="has each stage-1 training (the baseline) stopped rising? STOPPED, RISING or N/A each")
+    p.add_argument("--logs", nargs="+", required=True,
+                   help="the stage-1 trainings' log.csv files (results/models/<setting>/<orientation>/stage1/"
+                        "<variant>/seed<N>/log.csv)")
+    _report_outputs(p, "training")
     p = sub.add_parser("config-doc", parents=[common],
                        help="the reference of every configuration key (config/README.md) from the schema")
     p.add_argument("--out", default=None, help="write it here (default: print it)")

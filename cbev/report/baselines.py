@@ -51,8 +51,7 @@ def judge_baselines(logs: pd.DataFrame, last_fraction: float, max_rise: float) -
         if jobs["seed"].nunique() > 1:
             # Epochs every seed logged; a seed without validation makes the mean N/A.
             curves = jobs.pivot_table(index="epoch", columns="seed", values="val_r1", aggfunc="first", dropna=False)
-            mean = curves.mean(axis=1, skipna=False).dropna() if len(curves.columns) == jobs["seed"].nunique() \
-                else pd.Series(dtype=float)
+            mean = curves.mean(axis=1, skipna=False).dropna()
             if mean.empty:
                 mean = pd.Series([float("nan")], index=[int(jobs["epoch"].max())])
             rows.append(_judge(dict(zip(setting, key), seed="mean"), mean, last_fraction, max_rise))

@@ -10,7 +10,6 @@ results/models/<setting>/<orientation>/<stage>/<variant>/seed<N>/log.csv.
 """
 from __future__ import annotations
 
-
 import pandas as pd
 from matplotlib.figure import Figure
 
