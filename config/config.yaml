@@ -161,14 +161,18 @@ train:
   # query's positive among its city's 256 aerials 90 after 10 epochs, 2 without after 12; validation the same,
   # R@100 among 1,024 39.6 and 37.3 %). On CVACT-Val the augmentation helps: 19.3 % against 15.2 % (10 epochs).
   # unknown_epochs: an unknown-orientation stage 1 starts from its known twin (init_unknown_from_known). Its validation
-  # R@1 is flat on VIGOR and CVUSA, so 8 epochs: VIGOR same-area 0.0-1.3 % over 16 epochs (0.65 % at 8 and at 16;
-  # 308 queries), CVUSA 0.4-2.4 % over 32 (0.8 % at 8, 1.6 % at 32; 254 queries); CVACT-Val still rises after 8
+  # R@1 is flat on VIGOR cross-area (held-out blocks, 145 queries: 0.0-2.1 % over 8 epochs, 0.0 % over the last
+  # four), so 8 epochs; CVACT-Val still rises after 8
   # (1.2 % at 5, 3.3 % at 8, 4.1 % at 12, 3.7 % at 16; 243 queries), so 16. VIGOR same-area from its
   # pretrained known twin, 264 queries: with 8 epochs 10.6 -> 12.5 % over epochs 6-8 (a rise of 15 %), with 12
   # 11.7 -> 13.6 % over 10-12 (14 %), with 16 13.3 -> 12.1 % over 13-16: a plateau, so vigor-same trains 16.
+  # CVUSA's (254 queries) rises slowly, so 32: with 8 1.97 -> 2.36 % over epochs 6-8 (a rise of 17 %), with 16
+  # 1.6 -> 2.0 % over 13-16, with 32 2.8 -> 2.8 % over 26-32 (2.4-3.5 % from epoch 17); Table 6's metric-size
+  # twin (aerial_cross) with 8 2.8 -> 2.0 % (it stopped by a fall of two queries, not a plateau), with 32
+  # 0.4-2.8 % over the first 8 and 8.3 -> 8.3 % over 26-32 (7.1-8.3 % from epoch 24).
   # (Overlays merge maps key by key: one that sets unknown_epochs.vigor must set vigor-same too, or one number.)
   stage1: {epochs: {vigor: 10, cvusa: 44, cvact: 16},
-           unknown_epochs: {vigor: 8, vigor-same: 16, cvusa: 8, cvact: 16},
+           unknown_epochs: {vigor: 8, vigor-same: 16, cvusa: 32, cvact: 16},
            random_epochs: 3, batch_size: 32, lr: 1.0e-3, weight_decay: 0.01, warmup_epochs: 1,
            mining_every: 2, label_smoothing: 0.1, temperature: 0.2, min_distance_m: 0.0,
            checkpoint_every: 20, rotate_augmentation: {vigor: false, cvusa: true, cvact: true}}
